@@ -1,0 +1,1 @@
+"""The ``depthkit`` command line: a thin typer layer over the library."""

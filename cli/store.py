@@ -1,0 +1,65 @@
+"""``depthkit init | info | preview``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli.common import say, user_errors
+from depthkit.preview import preview as write_preview
+from depthkit.store import create_store, open_store
+from depthkit.store.summary import summarize
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    @user_errors
+    def init(
+        store: Annotated[str, typer.Argument(help="Path or URL of the new store")],
+        height: Annotated[int, typer.Option(help="Frame height in pixels")] = 270,
+        width: Annotated[int, typer.Option(help="Frame width in pixels")] = 480,
+        max_depth: Annotated[float, typer.Option(help="Sensor range in metres; farther is invalid")] = 10.0,
+        depth_unit: Annotated[float, typer.Option(help="Metres per stored depth unit")] = 0.001,
+    ) -> None:
+        """Create an empty store."""
+        s = create_store(store, height=height, width=width, max_depth_m=max_depth, depth_unit_m=depth_unit)
+        say(f"created {s.path} ({height}x{width}, max depth {max_depth} m)")
+
+    @app.command()
+    @user_errors
+    def info(
+        store: Annotated[str, typer.Argument(help="Store path or URL")],
+        as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
+    ) -> None:
+        """Shards, frames per source kind, labeled frames, size on disk."""
+        summary = summarize(open_store(store))
+        if as_json:
+            say(json.dumps(summary, indent=2))
+            return
+        say(f"{summary['path']}: {summary['format']} v{summary['version']}, "
+            f"{summary['height']}x{summary['width']}, max depth {summary['max_depth_m']} m")
+        say(f"  {summary['shards']} shards, {summary['frames']} frames, {summary['labeled_frames']} labeled")
+        for kind, k in sorted(summary["kinds"].items()):
+            say(f"  {kind:10s} {k['shards']:5d} shards {k['frames']:8d} frames {k['labeled_frames']:8d} labeled")
+        mb = summary["bytes_on_disk"] / 1e6
+        say(f"  {mb:.1f} MB on disk, compression x{summary['compression_ratio']}")
+        if summary["stale_staging"]:
+            say(f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
+                "safe to delete when no ingest runs)")
+
+    @app.command()
+    @user_errors
+    def preview(
+        store: Annotated[str, typer.Argument(help="Store path or URL")],
+        out: Annotated[Path, typer.Argument(help="PNG file to write")],
+        n: Annotated[int, typer.Option(help="Number of frames")] = 16,
+        shard: Annotated[str | None, typer.Option(help="Only this shard")] = None,
+    ) -> None:
+        """Contact sheet of depth, valid mask and instances (thin ones highlighted)."""
+        path = write_preview(open_store(store), out, n=n, shard_id=shard)
+        say(f"wrote {path}")

@@ -1,0 +1,158 @@
+"""Bringing frames of any size to the store's size, keeping intrinsics and thin obstacles.
+
+One function, `fit_frame`, serves every ingester. It centre-crops to the store's aspect
+ratio (``fit="crop"``) or scales each axis on its own (``fit="stretch"``, as the paper
+resized 480x640 to 270x480), then resamples. The default resampling, ``"mindepth"``, gives
+each output pixel the closest valid depth within its source footprint; the footprints
+partition the source image, so every source pixel is seen by exactly one output pixel and a
+one-pixel-wide rod cannot vanish when shrinking. Instances and colour follow the chosen
+source pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+__all__ = ["Intrinsics", "FittedFrame", "fit_frame", "fit_intrinsics", "Fit", "Resample"]
+
+Fit = Literal["crop", "stretch"]
+Resample = Literal["mindepth", "nearest"]
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels (pixel centres at integer coordinates)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Intrinsics:
+        return cls(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]))
+
+    @classmethod
+    def from_fov(cls, width: int, height: int, hfov_deg: float) -> Intrinsics:
+        f = width / (2.0 * np.tan(np.radians(hfov_deg) / 2.0))
+        return cls(f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+
+
+@dataclass(frozen=True)
+class FittedFrame:
+    depth_m: np.ndarray  # (H, W) float32, 0 where invalid
+    valid: np.ndarray  # (H, W) bool
+    instances: np.ndarray | None
+    color: np.ndarray | None
+    intrinsics: Intrinsics
+
+
+def _crop_box(src_h: int, src_w: int, out_h: int, out_w: int, fit: Fit) -> tuple[int, int, int, int]:
+    """(y0, x0, h, w) of the source region that maps onto the output."""
+    if fit == "stretch":
+        return 0, 0, src_h, src_w
+    target = out_w / out_h
+    if src_w / src_h > target:  # too wide: crop columns
+        w = max(1, min(src_w, round(src_h * target)))
+        return 0, (src_w - w) // 2, src_h, w
+    h = max(1, min(src_h, round(src_w / target)))
+    return (src_h - h) // 2, 0, h, src_w
+
+
+def fit_intrinsics(
+    intr: Intrinsics, src_hw: tuple[int, int], out_hw: tuple[int, int], fit: Fit = "crop"
+) -> Intrinsics:
+    """Intrinsics after `fit_frame` with the same arguments."""
+    y0, x0, h, w = _crop_box(*src_hw, *out_hw, fit)
+    sy, sx = out_hw[0] / h, out_hw[1] / w
+    return Intrinsics(
+        fx=intr.fx * sx,
+        fy=intr.fy * sy,
+        cx=(intr.cx - x0 + 0.5) * sx - 0.5,
+        cy=(intr.cy - y0 + 0.5) * sy - 0.5,
+    )
+
+
+def _bounds(n_src: int, n_out: int) -> np.ndarray:
+    """Start index of each output pixel's footprint; footprints partition the source."""
+    return np.floor(np.arange(n_out) * (n_src / n_out)).astype(np.intp)
+
+
+def _centres(n_src: int, n_out: int) -> np.ndarray:
+    return np.minimum(np.floor((np.arange(n_out) + 0.5) * (n_src / n_out)).astype(np.intp), n_src - 1)
+
+
+def _argmin_depth(depth: np.ndarray, out_h: int, out_w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat source index and depth of the closest valid pixel per output footprint.
+
+    Keys pack the float32 depth bits (which order like the values for non-negative floats)
+    above the flat source index, so one ``minimum.reduceat`` per axis finds the argmin.
+    """
+    h, w = depth.shape
+    d = np.where(depth > 0, depth, np.inf).astype(np.float32)
+    keys = d.view(np.uint32).astype(np.uint64) << np.uint64(32)
+    keys |= np.arange(h * w, dtype=np.uint64).reshape(h, w)
+    if out_h <= h:
+        keys = np.minimum.reduceat(keys, _bounds(h, out_h), axis=0)
+    else:
+        keys = keys[_centres(h, out_h)]
+    if out_w <= w:
+        keys = np.minimum.reduceat(keys, _bounds(w, out_w), axis=1)
+    else:
+        keys = keys[:, _centres(w, out_w)]
+    index = (keys & np.uint64(0xFFFFFFFF)).astype(np.intp)
+    best = (keys >> np.uint64(32)).astype(np.uint32).view(np.float32)
+    return index, best
+
+
+def fit_frame(
+    depth_m: np.ndarray,
+    intrinsics: Intrinsics,
+    out_hw: tuple[int, int],
+    *,
+    valid: np.ndarray | None = None,
+    instances: np.ndarray | None = None,
+    color: np.ndarray | None = None,
+    fit: Fit = "crop",
+    resample: Resample = "mindepth",
+) -> FittedFrame:
+    """Crop/scale one frame to `out_hw`; invalid pixels are those with depth <= 0, NaN or inf."""
+    if depth_m.ndim != 2:
+        raise ValueError(f"depth must be 2-D, got shape {depth_m.shape}")
+    src_h, src_w = depth_m.shape
+    out_h, out_w = out_hw
+    depth = np.asarray(depth_m, dtype=np.float32)
+    ok = np.isfinite(depth) & (depth > 0)
+    if valid is not None:
+        ok &= valid
+    depth = np.where(ok, depth, 0.0).astype(np.float32)
+    y0, x0, h, w = _crop_box(src_h, src_w, out_h, out_w, fit)
+    crop = (slice(y0, y0 + h), slice(x0, x0 + w))
+    depth = depth[crop]
+    if resample == "mindepth":
+        index, best = _argmin_depth(depth, out_h, out_w)
+        out_depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+        rows, cols = np.divmod(index, w)
+    elif resample == "nearest":
+        rows, cols = np.meshgrid(_centres(h, out_h), _centres(w, out_w), indexing="ij")
+        out_depth = depth[rows, cols]
+    else:
+        raise ValueError(f"unknown resampling {resample!r}")
+    out_inst = instances[crop][rows, cols] if instances is not None else None
+    out_color = color[crop][rows, cols] if color is not None else None
+    out_valid = out_depth > 0
+    if out_inst is not None:
+        out_inst = np.where(out_valid, out_inst, 0).astype(np.uint16)
+    return FittedFrame(
+        depth_m=out_depth,
+        valid=out_valid,
+        instances=out_inst,
+        color=out_color,
+        intrinsics=fit_intrinsics(intrinsics, (src_h, src_w), out_hw, fit),
+    )

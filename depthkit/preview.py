@@ -1,0 +1,48 @@
+"""Contact sheets of a store: depth, valid mask and instances per frame, thin ones highlighted."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from depthkit import viz
+from depthkit.errors import InputError
+from depthkit.store.store import Store
+
+__all__ = ["preview", "frame_tiles"]
+
+
+def frame_tiles(store: Store, shard_id: str, frame: int, tile_height: int) -> list[np.ndarray]:
+    """The tiles of one frame: depth, valid mask, instances."""
+    shard = store.shard(shard_id)
+    arrays = shard.read(["depth", "valid", "instances"], frame, frame + 1)
+    depth = arrays["depth"][0].astype(np.float32) * store.meta.depth_unit_m
+    valid = arrays["valid"][0]
+    inst = arrays["instances"][0]
+    obj = shard.objects()
+    sel = (obj["frame"] == frame) & obj["thin"].astype(bool)
+    thin_ids = [int(i) for i in obj["instance"][sel]]
+    tiles = [
+        viz.label_tile(viz.resize(viz.colorize_depth(depth, store.meta.max_depth_m, valid), tile_height),
+                       f"{shard_id}[{frame}] depth"),
+        viz.label_tile(viz.resize(viz.colorize_mask(valid), tile_height), "valid"),
+        viz.label_tile(viz.resize(viz.colorize_instances(inst, thin_ids), tile_height), f"instances ({len(thin_ids)} thin)"),
+    ]
+    return tiles
+
+
+def preview(store: Store, out: str | Path, *, n: int = 16, shard_id: str | None = None, tile_height: int = 135) -> Path:
+    """Write a PNG contact sheet of `n` frames spread evenly over the store (or one shard)."""
+    if n < 1:
+        raise InputError(f"--n must be at least 1, got {n}")
+    ids = [shard_id] if shard_id else store.shard_ids()
+    frames = [(sid, i) for sid in ids for i in range(store.shard(sid).n_frames)]
+    if not frames:
+        raise InputError(f"{store.path}: no frames to preview")
+    picks = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
+    tiles: list[np.ndarray] = []
+    for p in picks:
+        sid, i = frames[p]
+        tiles.append(np.concatenate(frame_tiles(store, sid, i, tile_height), axis=1))
+    return viz.save_png(out, viz.grid(tiles, columns=2 if len(tiles) > 4 else 1))

@@ -1,0 +1,50 @@
+"""Progress bars for long operations (rich), silenced with ``DEPTHKIT_QUIET=1``."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterable, Iterator
+from typing import TypeVar
+
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+__all__ = ["make_progress", "track"]
+
+T = TypeVar("T")
+
+
+def _quiet() -> bool:
+    return os.environ.get("DEPTHKIT_QUIET", "") not in ("", "0")
+
+
+def make_progress() -> Progress:
+    """A progress display with one bar per task (e.g. per recording) plus a total."""
+    from rich.console import Console
+
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(file=sys.stderr),
+        disable=_quiet(),
+        transient=False,
+    )
+
+
+def track(items: Iterable[T], description: str, total: int | None = None) -> Iterator[T]:
+    with make_progress() as progress:
+        task = progress.add_task(description, total=total, rate="")
+        for item in items:
+            yield item
+            progress.advance(task)

@@ -1,0 +1,20 @@
+"""The depthkit store: a zarr v3 group of atomically committed shards."""
+
+from depthkit.store.format import FORMAT, FRAMES_PER_SHARD, VERSION
+from depthkit.store.store import Shard, Store, StoreMeta, create_store, open_store
+from depthkit.store.writer import FRAME_CODEC, ShardWriter, Source, quantize_depth
+
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "FRAMES_PER_SHARD",
+    "FRAME_CODEC",
+    "Shard",
+    "ShardWriter",
+    "Source",
+    "Store",
+    "StoreMeta",
+    "create_store",
+    "open_store",
+    "quantize_depth",
+]

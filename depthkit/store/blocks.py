@@ -1,0 +1,127 @@
+"""Reading whole zarr shards (64 frames) in one request, fast.
+
+zarr-python spends about a millisecond of Python per inner chunk, which caps frame reads
+far below what decompression allows. For arrays written by depthkit (sharding codec with
+a ``bytes`` + ``blosc`` inner chain and the index at the end, as the zarr v3 sharding spec
+defines it), this module fetches the shard object once, reads its index and decompresses
+the frames directly. Any other layout falls back to zarr, so foreign or future arrays still
+read correctly, only slower.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import google_crc32c
+import numcodecs.blosc
+import numcodecs.zstd
+import numpy as np
+import zarr
+from zarr.core.buffer import cpu, default_buffer_prototype
+from zarr.core.sync import sync
+
+__all__ = ["read_block", "write_block", "fast_layout"]
+
+_EMPTY = np.uint64(2**64 - 1)
+
+
+def fast_layout(arr: zarr.Array) -> bool:
+    """Whether `arr` uses the layout that `read_block` decodes itself."""
+    meta: Any = arr.metadata
+    codecs = getattr(meta, "codecs", None)
+    if not codecs or len(codecs) != 1 or type(codecs[0]).__name__ != "ShardingCodec":
+        return False
+    sharding = codecs[0]
+    inner = [type(c).__name__ for c in sharding.codecs]
+    index = [type(c).__name__ for c in sharding.index_codecs]
+    if inner not in (["BytesCodec", "BloscCodec"], ["BytesCodec", "ZstdCodec"]) or index != ["BytesCodec", "Crc32cCodec"]:
+        return False
+    if str(getattr(sharding.index_location, "value", sharding.index_location)) != "end":
+        return False
+    endian = getattr(sharding.codecs[0], "endian", None)
+    if endian is not None and str(getattr(endian, "value", endian)) != "little":
+        return False
+    if inner[1] == "ZstdCodec" and sharding.codecs[1].checksum:
+        return False
+    chunk = tuple(sharding.chunk_shape)
+    shard = tuple(arr.shards or ())
+    return bool(shard) and chunk[0] == 1 and chunk[1:] == shard[1:] == tuple(arr.shape[1:])
+
+
+def _shard_key(arr: zarr.Array, shard_index: int) -> str:
+    coords = [str(shard_index)] + ["0"] * (len(arr.shape) - 1)
+    return f"{arr.path}/c/" + "/".join(coords) if arr.path else "c/" + "/".join(coords)
+
+
+def read_block(arr: zarr.Array, shard_index: int) -> np.ndarray:
+    """Frames of zarr shard `shard_index` of `arr` (the last one may be shorter)."""
+    assert arr.shards is not None
+    per = arr.shards[0]
+    start = shard_index * per
+    stop = min(start + per, arr.shape[0])
+    if stop <= start:
+        raise IndexError(f"shard {shard_index} is beyond {arr.shape[0]} frames")
+    if not fast_layout(arr):
+        return np.asarray(arr[start:stop])
+    buf = sync(arr.store.get(_shard_key(arr, shard_index), prototype=default_buffer_prototype()))
+    frame_shape = tuple(arr.shape[1:])
+    dtype = np.dtype(arr.dtype.to_native_dtype() if hasattr(arr.dtype, "to_native_dtype") else arr.dtype)
+    out = np.zeros((stop - start, *frame_shape), dtype=dtype)
+    if buf is None:  # shard never written: all fill value
+        return out + np.asarray(arr.fill_value, dtype=dtype)
+    raw = buf.as_numpy_array().tobytes() if hasattr(buf, "as_numpy_array") else bytes(buf.to_bytes())
+    index = np.frombuffer(raw, dtype="<u8", count=2 * per, offset=len(raw) - 16 * per - 4).reshape(per, 2)
+    fill = arr.fill_value
+    zstd = type(arr.metadata.codecs[0].codecs[1]).__name__ == "ZstdCodec"  # type: ignore[attr-defined]
+    for j in range(stop - start):
+        offset, nbytes = index[j]
+        if offset == _EMPTY:
+            out[j] = fill
+            continue
+        encoded = raw[int(offset) : int(offset + nbytes)]
+        if zstd:
+            out[j] = np.frombuffer(numcodecs.zstd.decompress(encoded), dtype=dtype).reshape(frame_shape)
+        else:
+            numcodecs.blosc.decompress(encoded, out[j])
+    return out
+
+
+def write_block(arr: zarr.Array, shard_index: int, frames: np.ndarray) -> None:
+    """Write frames as zarr shard `shard_index` of `arr`, whole, in one request.
+
+    The caller owns that shard (depthkit writers own whole shards) and `arr` already has
+    the shape that includes it.
+    """
+    assert arr.shards is not None
+    per = arr.shards[0]
+    start = shard_index * per
+    if len(frames) > per or start + len(frames) > arr.shape[0]:
+        raise IndexError(f"{len(frames)} frames do not fit shard {shard_index} of {arr.shape}")
+    if not fast_layout(arr):
+        arr[start : start + len(frames)] = frames
+        return
+    codec: Any = arr.metadata.codecs[0].codecs[1]  # type: ignore[attr-defined]
+    if type(codec).__name__ == "ZstdCodec":
+
+        def encode(frame: np.ndarray) -> bytes:
+            return bytes(numcodecs.zstd.compress(frame, int(codec.level)))
+    else:
+        cname = str(getattr(codec.cname, "value", codec.cname)).encode()
+        shuffle = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}[str(getattr(codec.shuffle, "value", codec.shuffle))]
+
+        def encode(frame: np.ndarray) -> bytes:
+            return bytes(numcodecs.blosc.compress(frame, cname, int(codec.clevel), shuffle, int(codec.blocksize)))
+
+    parts: list[bytes] = []
+    index = np.full((per, 2), _EMPTY, dtype="<u8")
+    offset = 0
+    for j, frame in enumerate(np.ascontiguousarray(frames)):
+        enc = encode(frame)
+        parts.append(enc)
+        index[j] = (offset, len(enc))
+        offset += len(enc)
+    index_bytes = index.tobytes()
+    crc = np.uint32(google_crc32c.value(index_bytes)).tobytes()
+    payload = b"".join([*parts, index_bytes, crc])
+    buf = cpu.Buffer.from_bytes(payload)
+    sync(arr.store.set(_shard_key(arr, shard_index), buf))

@@ -1,0 +1,54 @@
+"""Names and constants of the store format: the public contract.
+
+Other tools read stores by these names. Changing any of them needs a version bump and a
+migration (see ``depthkit.store.migrate``).
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "ATTRS_KEY",
+    "SHARDS",
+    "STAGING",
+    "SOURCE_KINDS",
+    "FRAME_ARRAYS",
+    "OBJECT_COLUMNS",
+    "FRAMES_PER_SHARD",
+    "DEFAULT_HEIGHT",
+    "DEFAULT_WIDTH",
+    "DEFAULT_DEPTH_UNIT_M",
+    "DEFAULT_MAX_DEPTH_M",
+]
+
+FORMAT: Final = "depthkit.store"
+VERSION: Final = 1
+ATTRS_KEY: Final = "depthkit"  # every depthkit attribute lives under this key
+SHARDS: Final = "shards"
+STAGING: Final = ".staging"  # shards under construction; never read
+SOURCE_KINDS: Final = ("realsense", "ros", "nyu", "sim")
+
+# name -> (dtype, trailing shape beyond (n, H, W)); all frame axis first
+FRAME_ARRAYS: Final[dict[str, tuple[str, tuple[int, ...]]]] = {
+    "depth": ("uint16", ()),
+    "valid": ("bool", ()),
+    "instances": ("uint16", ()),
+    "color": ("uint8", (3,)),
+}
+OBJECT_COLUMNS: Final[dict[str, str]] = {
+    "frame": "int32",
+    "instance": "uint16",
+    "pixels": "int32",
+    "width_m": "float32",
+    "thin": "bool",
+    "label": "str",
+}
+FRAMES_PER_SHARD: Final = 64  # frames in one zarr shard (one file); writers fill whole ones
+
+DEFAULT_HEIGHT: Final = 270
+DEFAULT_WIDTH: Final = 480
+DEFAULT_DEPTH_UNIT_M: Final = 0.001
+DEFAULT_MAX_DEPTH_M: Final = 10.0

@@ -1,0 +1,323 @@
+"""Opening, creating and reading depthkit stores.
+
+A store is a zarr v3 group. Readers open arrays lazily and only ever see committed
+shards; writers build shards with `ShardWriter` (see ``writer.py``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import warnings
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import zarr
+
+from depthkit import __version__
+from depthkit.errors import StoreError, StoreNotFoundError, StoreVersionError
+from depthkit.geometry import Intrinsics
+from depthkit.store import format as fmt
+from depthkit.store.blocks import read_block
+from depthkit.store.schema import validate
+
+__all__ = ["Store", "Shard", "StoreMeta", "open_store", "create_store"]
+
+Mode = Literal["r", "a"]
+
+
+@dataclass(frozen=True)
+class StoreMeta:
+    height: int
+    width: int
+    depth_unit_m: float
+    max_depth_m: float
+    version: int = fmt.VERSION
+
+    def to_attrs(self) -> dict[str, Any]:
+        return {
+            "format": fmt.FORMAT,
+            "version": self.version,
+            "height": self.height,
+            "width": self.width,
+            "depth_unit_m": self.depth_unit_m,
+            "max_depth_m": self.max_depth_m,
+        }
+
+
+def utc_now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _is_local(path: str) -> bool:
+    return "://" not in path or path.startswith("file://")
+
+
+def _local_path(path: str) -> Path:
+    return Path(path.removeprefix("file://"))
+
+
+class Shard:
+    """One committed shard: attributes at hand, arrays opened on first use."""
+
+    def __init__(self, store: Store, shard_id: str, group: zarr.Group) -> None:
+        self.store = store
+        self.id = shard_id
+        self._group = group
+        attrs = dict(group.attrs.get(fmt.ATTRS_KEY, {}))
+        validate(attrs, "store.schema.json", "shard", f"{store.path}/shards/{shard_id}")
+        self.attrs: dict[str, Any] = attrs
+
+    def __repr__(self) -> str:
+        return f"Shard({self.id!r}, kind={self.kind!r}, n_frames={self.n_frames})"
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.attrs["n_frames"])
+
+    @property
+    def kind(self) -> str:
+        return str(self.attrs["source"]["kind"])
+
+    @property
+    def sequence(self) -> str:
+        return str(self.attrs["sequence"])
+
+    @property
+    def sha256(self) -> str:
+        return str(self.attrs["source"]["sha256"])
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics.from_dict(self.attrs["intrinsics"])
+
+    @property
+    def extra(self) -> dict[str, Any]:
+        return dict(self.attrs.get("extra", {}))
+
+    def has(self, name: str) -> bool:
+        return name in self._array_names
+
+    @cached_property
+    def _array_names(self) -> frozenset[str]:
+        return frozenset(self._group.array_keys())
+
+    def array(self, name: str) -> zarr.Array:
+        """The lazily opened zarr array `name` (``depth``, ``valid``, ...)."""
+        if not self.has(name):
+            raise StoreError(f"{self.store.path}/shards/{self.id}: has no array {name!r}")
+        arr = self._group[name]
+        assert isinstance(arr, zarr.Array)
+        return arr
+
+    def read(self, names: Sequence[str], start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
+        """Frames [start, stop) of the named arrays; whole zarr shards are read at once."""
+        stop = self.n_frames if stop is None else stop
+        return {name: np.asarray(self.array(name)[start:stop]) for name in names}
+
+    def read_block(self, names: Sequence[str], block: int) -> dict[str, np.ndarray]:
+        """Frames of zarr shard `block` (frames 64*block ... at most 64*block+63), read whole."""
+        return {name: read_block(self.array(name), block) for name in names}
+
+    @property
+    def n_blocks(self) -> int:
+        return -(-self.n_frames // fmt.FRAMES_PER_SHARD)
+
+    def depth_m(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Depth in metres (float32), 0 where invalid."""
+        raw = self.read(["depth"], start, stop)["depth"]
+        return raw.astype(np.float32) * np.float32(self.store.meta.depth_unit_m)
+
+    def objects(self) -> dict[str, np.ndarray]:
+        """The per-(frame, instance) table as columns."""
+        if "objects" not in set(self._group.group_keys()):
+            return {c: np.zeros(0, dtype=object if t == "str" else t) for c, t in fmt.OBJECT_COLUMNS.items()}
+        table = self._group["objects"]
+        assert isinstance(table, zarr.Group)
+        out: dict[str, np.ndarray] = {}
+        for column in fmt.OBJECT_COLUMNS:
+            arr = table[column]
+            assert isinstance(arr, zarr.Array)
+            out[column] = np.asarray(arr[:]) if arr.shape[0] else np.zeros(0, dtype=arr.dtype)
+        return out
+
+    def labeled_frames(self) -> int:
+        """Number of frames with at least one thin-obstacle instance."""
+        obj = self.objects()
+        if not len(obj["frame"]):
+            return 0
+        return int(np.unique(obj["frame"][obj["thin"].astype(bool)]).size)
+
+    def nbytes_stored(self) -> int:
+        if not _is_local(self.store.path):
+            return 0
+        root = _local_path(self.store.path) / fmt.SHARDS / self.id
+        return sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
+
+
+class Store:
+    """A depthkit store. Use `open_store` / `create_store` rather than this constructor."""
+
+    def __init__(self, path: str, group: zarr.Group, meta: StoreMeta, mode: Mode) -> None:
+        self.path = path
+        self.group = group
+        self.meta = meta
+        self.mode = mode
+
+    def __repr__(self) -> str:
+        return f"Store({self.path!r}, {self.meta.height}x{self.meta.width}, shards={len(self.shard_ids())})"
+
+    @property
+    def local_path(self) -> Path:
+        if not _is_local(self.path):
+            raise StoreError(f"{self.path}: operation needs a local store")
+        return _local_path(self.path)
+
+    @property
+    def is_local(self) -> bool:
+        return _is_local(self.path)
+
+    # -- shards -------------------------------------------------------------------------
+    def _shards_group(self) -> zarr.Group:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # foreign folders are not shards
+            grp = zarr.open_group(self.group.store, path=fmt.SHARDS, mode="r")
+        return grp
+
+    def shard_ids(self) -> list[str]:
+        """Committed shards, sorted. Shards under construction are never listed."""
+        grp = self._shards_group()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ids = []
+            for name, member in grp.groups():
+                if member.attrs.get(fmt.ATTRS_KEY, {}).get("complete") is True:
+                    ids.append(name)
+        return sorted(ids)
+
+    def shard(self, shard_id: str) -> Shard:
+        grp = self._shards_group()
+        try:
+            member = grp[shard_id]
+        except KeyError:
+            raise StoreError(f"{self.path}: no shard {shard_id!r}") from None
+        if not isinstance(member, zarr.Group) or member.attrs.get(fmt.ATTRS_KEY, {}).get("complete") is not True:
+            raise StoreError(f"{self.path}: no committed shard {shard_id!r}")
+        return Shard(self, shard_id, member)
+
+    def shards(self, kind: str | None = None) -> Iterator[Shard]:
+        for sid in self.shard_ids():
+            shard = self.shard(sid)
+            if kind is None or shard.kind == kind:
+                yield shard
+
+    def find_source(self, sha256: str, **extra: Any) -> list[str]:
+        """Ids of shards ingested from the source with this hash (and matching `extra` facts)."""
+        found = []
+        for shard in self.shards():
+            if shard.sha256 != sha256:
+                continue
+            if all(shard.extra.get(k) == v for k, v in extra.items()):
+                found.append(shard.id)
+        return found
+
+    def require_writable(self) -> None:
+        if self.mode != "a":
+            raise StoreError(f"{self.path}: store is open read-only")
+
+    def remove_shard(self, shard_id: str) -> None:
+        """Remove a committed shard: it disappears at once (moved aside, then deleted)."""
+        self.require_writable()
+        self.shard(shard_id)  # raises if absent
+        if self.is_local:
+            root = self.local_path
+            trash = root / fmt.STAGING / f"{shard_id}.removed.{os.getpid()}.{os.urandom(4).hex()}"
+            trash.parent.mkdir(parents=True, exist_ok=True)
+            os.rename(root / fmt.SHARDS / shard_id, trash)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            shards = zarr.open_group(self.group.store, path=fmt.SHARDS, mode="r+")
+            del shards[shard_id]
+
+    def stale_staging(self) -> list[str]:
+        """Shards left under construction by killed writers (invisible to readers)."""
+        if not self.is_local:
+            return []
+        staging = self.local_path / fmt.STAGING
+        return sorted(p.name for p in staging.iterdir()) if staging.is_dir() else []
+
+
+def _read_meta(path: str, group: zarr.Group) -> StoreMeta:
+    attrs = group.attrs.get(fmt.ATTRS_KEY)
+    if not isinstance(attrs, dict) or attrs.get("format") != fmt.FORMAT:
+        raise StoreError(f"{path}: not a depthkit store (no '{fmt.ATTRS_KEY}.format: {fmt.FORMAT}' attribute)")
+    version = attrs.get("version")
+    if isinstance(version, int) and version > fmt.VERSION:
+        raise StoreVersionError(
+            f"{path}: store format version {version} is newer than this depthkit reads "
+            f"({fmt.VERSION}); upgrade depthkit"
+        )
+    validate(attrs, "store.schema.json", "root", path)
+    if version != fmt.VERSION:
+        raise StoreVersionError(f"{path}: store format version {version} needs migration: run 'depthkit migrate {path}'")
+    return StoreMeta(
+        height=int(attrs["height"]),
+        width=int(attrs["width"]),
+        depth_unit_m=float(attrs["depth_unit_m"]),
+        max_depth_m=float(attrs["max_depth_m"]),
+        version=int(version),
+    )
+
+
+def open_store(path: str | os.PathLike[str], mode: Mode = "r", storage_options: dict[str, Any] | None = None) -> Store:
+    """Open an existing store; mode "r" never modifies it."""
+    spath = str(path)
+    if _is_local(spath):
+        local = _local_path(spath)
+        if not (local / "zarr.json").is_file():
+            what = "not a depthkit store (no zarr.json)" if local.exists() else "no such store"
+            raise StoreNotFoundError(f"{spath}: {what}")
+    try:
+        group = zarr.open_group(spath, mode="r" if mode == "r" else "r+", storage_options=storage_options)
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError):
+        raise StoreNotFoundError(f"{spath}: no such store") from None
+    except (ValueError, KeyError) as exc:
+        raise StoreError(f"{spath}: not a readable zarr v3 group ({exc})") from None
+    meta = _read_meta(spath, group)
+    return Store(spath, group, meta, mode)
+
+
+def create_store(
+    path: str | os.PathLike[str],
+    *,
+    height: int = fmt.DEFAULT_HEIGHT,
+    width: int = fmt.DEFAULT_WIDTH,
+    depth_unit_m: float = fmt.DEFAULT_DEPTH_UNIT_M,
+    max_depth_m: float = fmt.DEFAULT_MAX_DEPTH_M,
+    exist_ok: bool = False,
+    storage_options: dict[str, Any] | None = None,
+) -> Store:
+    """Create a new store, or open an existing one when `exist_ok` (its geometry wins)."""
+    spath = str(path)
+    if height < 1 or width < 1:
+        raise StoreError(f"{spath}: height and width must be positive, got {height}x{width}")
+    if depth_unit_m <= 0 or max_depth_m <= 0:
+        raise StoreError(f"{spath}: depth unit and max depth must be positive")
+    if max_depth_m / depth_unit_m > np.iinfo(np.uint16).max:
+        raise StoreError(f"{spath}: max depth {max_depth_m} m does not fit uint16 at {depth_unit_m} m units")
+    if _is_local(spath) and (_local_path(spath) / "zarr.json").is_file():
+        if exist_ok:
+            return open_store(spath, "a", storage_options)
+        raise StoreError(f"{spath}: a store already exists there")
+    if _is_local(spath) and _local_path(spath).exists() and any(_local_path(spath).iterdir()):
+        raise StoreError(f"{spath}: exists and is not empty; choose a new path")
+    meta = StoreMeta(height, width, depth_unit_m, max_depth_m)
+    attrs = meta.to_attrs() | {"created": utc_now(), "depthkit_version": __version__}
+    group = zarr.open_group(spath, mode="w-", attributes={fmt.ATTRS_KEY: attrs}, storage_options=storage_options)
+    group.create_group(fmt.SHARDS)
+    return Store(spath, group, meta, "a")

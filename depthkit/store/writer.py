@@ -1,0 +1,314 @@
+"""Building one shard and committing it atomically.
+
+A writer owns its whole shard: it builds it in ``.staging/`` under a unique name, filling
+whole zarr shards of 64 frames at a time (zarr corrupts data silently when two writers
+touch one shard file), and commits it by one ``rename`` into ``shards/``. A killed writer
+leaves only an invisible staging folder. The shard's attributes, with ``complete: true``,
+are written last, so stores without an atomic rename (object storage) can honour the same
+marker.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.codecs import ZstdCodec
+
+from depthkit import __version__
+from depthkit.errors import InputError, ShardExistsError, StoreError
+from depthkit.geometry import Intrinsics
+from depthkit.store import format as fmt
+from depthkit.store.blocks import write_block
+from depthkit.store.schema import validate
+from depthkit.store.store import Store, utc_now
+
+__all__ = ["ShardWriter", "Source", "FRAME_CODEC", "quantize_depth", "write_objects"]
+
+# Chosen by bench/store.py: on disparity-quantised stereo depth, plain zstd level 1 gives a
+# lossless ratio above 2 (blosc lz4/bitshuffle stays near 1.5) and decodes fastest of
+# the codecs that do; it writes several times faster than HDF5 gzip.
+FRAME_CODEC = ZstdCodec(level=1)
+
+
+@dataclass(frozen=True)
+class Source:
+    kind: str
+    uri: str
+    sha256: str
+
+    def to_dict(self) -> dict[str, str]:
+        return {"kind": self.kind, "uri": self.uri, "sha256": self.sha256}
+
+
+def quantize_depth(
+    depth_m: np.ndarray, unit_m: float, max_depth_m: float, out: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Metres -> (uint16 store units, valid). Invalid: <= 0, NaN, inf, or beyond `max_depth_m`."""
+    scaled = np.multiply(depth_m, np.float32(1.0 / unit_m), dtype=np.float32)
+    scaled += np.float32(0.5)  # round half up by truncation below
+    with np.errstate(invalid="ignore"):
+        valid = (scaled >= 1.0) & (scaled <= np.float32(round(max_depth_m / unit_m) + 0.5))
+    units = np.zeros(scaled.shape, np.uint16) if out is None else out
+    if out is not None:
+        units[...] = 0
+    np.copyto(units, scaled, casting="unsafe", where=valid)
+    return units, valid
+
+
+@dataclass
+class _Objects:
+    frame: list[int] = field(default_factory=list)
+    instance: list[int] = field(default_factory=list)
+    pixels: list[int] = field(default_factory=list)
+    width_m: list[float] = field(default_factory=list)
+    thin: list[bool] = field(default_factory=list)
+    label: list[str] = field(default_factory=list)
+
+
+def write_objects(group: zarr.Group, columns: dict[str, Any]) -> None:
+    """Write the objects table (columns of equal length) into `group`/objects."""
+    table = group.create_group("objects", overwrite=True)
+    n = len(columns["frame"])
+    for name, dtype in fmt.OBJECT_COLUMNS.items():
+        values = np.asarray(columns[name], dtype=object if dtype == "str" else dtype)
+        if len(values) != n:
+            raise InputError(f"objects column {name} has {len(values)} rows, expected {n}")
+        arr = table.create_array(name, shape=(n,), dtype=str if dtype == "str" else dtype, chunks=(max(n, 1),))
+        if n:
+            arr[:] = values
+
+
+class ShardWriter:
+    """Append frames, then `commit()`; leaving the ``with`` block on an error discards all."""
+
+    def __init__(
+        self,
+        store: Store,
+        shard_id: str,
+        *,
+        source: Source,
+        sequence: str,
+        intrinsics: Intrinsics,
+        with_color: bool = False,
+        replace: bool = False,
+        extra: dict[str, Any] | None = None,
+        geometry: dict[str, Any] | None = None,
+    ) -> None:
+        store.require_writable()
+        if not shard_id or "/" in shard_id or shard_id.startswith("."):
+            raise InputError(f"{store.path}: invalid shard id {shard_id!r}")
+        if source.kind not in fmt.SOURCE_KINDS:
+            raise InputError(f"{store.path}: unknown source kind {source.kind!r}")
+        if not replace and shard_id in store.shard_ids():
+            raise ShardExistsError(f"{store.path}: shard {shard_id!r} already exists (use --replace)")
+        self.store = store
+        self.shard_id = shard_id
+        self.replace = replace
+        self.with_color = with_color
+        self._attrs: dict[str, Any] = {
+            "source": source.to_dict(),
+            "sequence": sequence,
+            "intrinsics": intrinsics.to_dict(),
+            "n_frames": 0,
+            "created": utc_now(),
+            "depthkit_version": __version__,
+            "complete": True,
+            "labeled": False,
+        }
+        if extra:
+            self._attrs["extra"] = extra
+        if geometry:
+            self._attrs["geometry"] = geometry
+        meta = store.meta
+        self._hw = (meta.height, meta.width)
+        self._block: dict[str, np.ndarray] = {}
+        self._timestamps: list[int] = []
+        self._objects = _Objects()
+        self._n = 0  # frames appended
+        self._flushed = 0  # frames handed to the background writer
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"depthkit-write-{shard_id}")
+        self._pending: list[Future[None]] = []
+        self._arrays: dict[str, zarr.Array] = {}
+        self._closed = False
+        if store.is_local:
+            self._staging_rel = f"{fmt.STAGING}/{shard_id}.{uuid.uuid4().hex[:12]}"
+            self._staging_path: Path | None = store.local_path / self._staging_rel
+            self._staging_path.parent.mkdir(parents=True, exist_ok=True)
+            self._group = zarr.open_group(str(self._staging_path), mode="w-")
+        else:  # no atomic rename: build in place, the "complete" marker comes last
+            self._staging_path = None
+            self._staging_rel = f"{fmt.SHARDS}/{shard_id}"
+            self._group = zarr.open_group(store.group.store, path=self._staging_rel, mode="w")
+
+    # -- appending ----------------------------------------------------------------------
+    @property
+    def n_frames(self) -> int:
+        return self._n
+
+    def append(
+        self,
+        depth_m: np.ndarray,
+        *,
+        timestamp_ns: int,
+        valid: np.ndarray | None = None,
+        instances: np.ndarray | None = None,
+        color: np.ndarray | None = None,
+    ) -> int:
+        """Add one frame already at store size; returns its index in the shard."""
+        h, w = self._hw
+        if depth_m.shape != (h, w):
+            raise InputError(f"{self.shard_id}: frame is {depth_m.shape}, store is {h}x{w}")
+        j = self._n - self._flushed
+        if j == 0:
+            self._new_block()
+        block = self._block
+        depth, ok = quantize_depth(depth_m, self.store.meta.depth_unit_m, self.store.meta.max_depth_m, block["depth"][j])
+        if valid is not None:
+            ok &= valid
+            depth[~ok] = 0
+        block["valid"][j] = ok
+        if instances is None:
+            block["instances"][j] = 0
+        else:
+            np.multiply(instances, ok, out=block["instances"][j], casting="unsafe")
+        if self.with_color:
+            if color is None or color.shape != (h, w, 3):
+                raise InputError(f"{self.shard_id}: frame {self._n} lacks a {h}x{w}x3 colour image")
+            block["color"][j] = color
+        self._timestamps.append(int(timestamp_ns))
+        index = self._n
+        self._n += 1
+        if self._n - self._flushed == fmt.FRAMES_PER_SHARD:
+            self._flush()
+        return index
+
+    def _new_block(self) -> None:
+        names = ["depth", "valid", "instances"] + (["color"] if self.with_color else [])
+        self._block = {
+            name: np.empty((fmt.FRAMES_PER_SHARD, *self._hw, *fmt.FRAME_ARRAYS[name][1]), fmt.FRAME_ARRAYS[name][0])
+            for name in names
+        }
+
+    def add_object(
+        self, frame: int, instance: int, *, pixels: int, width_m: float, thin: bool, label: str
+    ) -> None:
+        """One row of the objects table, for an instance id present in `frame`."""
+        o = self._objects
+        o.frame.append(frame)
+        o.instance.append(instance)
+        o.pixels.append(pixels)
+        o.width_m.append(width_m)
+        o.thin.append(thin)
+        o.label.append(label)
+
+    def _flush(self) -> None:
+        if self._n == self._flushed:
+            return
+        start, stop = self._flushed, self._n
+        blocks = {name: block[: stop - start] for name, block in self._block.items()}
+        self._block = {}
+        self._flushed = stop
+        self._raise_pending_errors()
+        self._pending.append(self._pool.submit(self._write_block, start, stop, blocks))
+
+    def _raise_pending_errors(self) -> None:
+        done = [f for f in self._pending if f.done()]
+        for f in done:
+            f.result()
+            self._pending.remove(f)
+
+    def _write_block(self, start: int, stop: int, blocks: dict[str, np.ndarray]) -> None:
+        h, w = self._hw
+        for name, block in blocks.items():
+            arr = self._arrays.get(name)
+            if arr is None:
+                dtype, trailing = fmt.FRAME_ARRAYS[name]
+                arr = self._group.create_array(
+                    name,
+                    shape=(stop, h, w, *trailing),
+                    chunks=(1, h, w, *trailing),
+                    shards=(fmt.FRAMES_PER_SHARD, h, w, *trailing),
+                    dtype=dtype,
+                    compressors=FRAME_CODEC,
+                    fill_value=0,
+                    dimension_names=("frame", "y", "x", *(("channel",) if trailing else ())),
+                )
+                self._arrays[name] = arr
+            else:
+                arr.resize((stop, h, w, *fmt.FRAME_ARRAYS[name][1]))
+            write_block(arr, start // fmt.FRAMES_PER_SHARD, block)
+
+    # -- finishing ----------------------------------------------------------------------
+    def commit(self) -> str:
+        """Finish writing and make the shard visible in one step; returns its id."""
+        if self._closed:
+            raise StoreError(f"{self.store.path}: shard {self.shard_id} is already closed")
+        if self._n == 0:
+            raise InputError(f"{self.shard_id}: no frames to commit")
+        self._flush()
+        self._pool.shutdown(wait=True)
+        for f in self._pending:
+            f.result()
+        ts = self._group.create_array("timestamp_ns", shape=(self._n,), dtype="int64", chunks=(max(self._n, 1),))
+        ts[:] = np.asarray(self._timestamps, dtype=np.int64)
+        write_objects(self._group, vars(self._objects))
+        self._attrs["n_frames"] = self._n
+        self._attrs["labeled"] = any(self._objects.thin)
+        validate(self._attrs, "store.schema.json", "shard", f"{self.store.path}/shards/{self.shard_id}")
+        self._group.attrs[fmt.ATTRS_KEY] = self._attrs  # the commit marker comes last
+        self._closed = True
+        if self._staging_path is not None:
+            publish(self.store, self._staging_path, self.shard_id, replace=self.replace)
+        return self.shard_id
+
+    def abort(self) -> None:
+        """Discard everything written so far."""
+        if self._closed:
+            return
+        self._closed = True
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._staging_path is not None:
+            shutil.rmtree(self._staging_path, ignore_errors=True)
+        else:
+            shards = zarr.open_group(self.store.group.store, path=fmt.SHARDS, mode="r+")
+            if self.shard_id in shards:
+                del shards[self.shard_id]
+
+    def __enter__(self) -> ShardWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is not None or not self._closed:
+            self.abort()
+
+
+def publish(store: Store, staging: Path, shard_id: str, *, replace: bool) -> None:
+    """Move a complete staging folder to ``shards/<shard_id>`` atomically."""
+    target = store.local_path / fmt.SHARDS / shard_id
+    old: Path | None = None
+    if target.exists():
+        if not replace:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise ShardExistsError(f"{store.path}: shard {shard_id!r} already exists (use --replace)")
+        old = staging.parent / f"{shard_id}.replaced.{uuid.uuid4().hex[:12]}"
+        os.rename(target, old)
+    try:
+        os.rename(staging, target)  # atomic; fails if another writer got there first
+    except OSError:
+        if old is not None:
+            os.rename(old, target)
+        shutil.rmtree(staging, ignore_errors=True)
+        raise ShardExistsError(f"{store.path}: shard {shard_id!r} was committed by another writer") from None
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
