@@ -1,0 +1,1 @@
+"""Ingesters: each source kind brought into the store by one module."""
