@@ -1,11 +1,63 @@
-"""CLI commands (filled in by their feature)."""
+"""``depthkit ingest realsense``: librealsense and realsense-ros recordings (ROS1/ROS2 bags, MCAP)."""
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+from cli.common import say, user_errors
 
 __all__ = ["register"]
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
+
+    @app.command()
+    @user_errors
+    def realsense(
+        store: Annotated[str, typer.Argument(help="Store path or URL (created with default geometry if absent)")],
+        recordings: Annotated[list[Path], typer.Argument(help=".bag, .db3, .mcap files or ROS2 bag folders")],
+        depth_topic: Annotated[str | None, typer.Option(help="Depth topic, where several exist")] = None,
+        color_topic: Annotated[str | None, typer.Option(help="Colour topic, where several exist")] = None,
+        every: Annotated[int, typer.Option(help="Keep every N-th depth frame")] = 1,
+        min_interval: Annotated[float, typer.Option(help="Keep frames at least this many seconds apart")] = 0.0,
+        max_frames: Annotated[int | None, typer.Option(help="At most this many frames per recording")] = None,
+        depth_units: Annotated[
+            float | None, typer.Option(help="Metres per raw depth unit (default: the recording's, else 0.001)")
+        ] = None,
+        intrinsics: Annotated[
+            str | None, typer.Option(help="fx,fy,cx,cy at the recording's resolution (overrides camera_info)")
+        ] = None,
+        fit: Annotated[str, typer.Option(help="crop (keep aspect) or stretch to the store size")] = "crop",
+        replace: Annotated[bool, typer.Option(help="Re-ingest recordings already in the store")] = False,
+    ) -> None:
+        """Ingest librealsense / realsense-ros recordings, one shard per recording."""
+        from depthkit.ingest.ros import IngestOptions, ingest_many, parse_intrinsics
+        from depthkit.store import create_store
+
+        options = IngestOptions(
+            depth_topic=depth_topic,
+            color_topic=color_topic,
+            every=every,
+            min_interval_s=min_interval,
+            max_frames=max_frames,
+            depth_units_m=depth_units,
+            intrinsics=parse_intrinsics(intrinsics) if intrinsics else None,
+            fit=fit,  # type: ignore[arg-type]  # checked by IngestOptions.check
+            replace=replace,
+        )
+        options.check()
+        local = Path(store) if "://" not in store else None
+        fresh = local is not None and not local.exists()
+        try:
+            results = ingest_many(create_store(store, exist_ok=True), recordings, options, say=say)
+        except BaseException:
+            if fresh and local is not None:  # a store this command created holds nothing yet: leave no trace
+                shutil.rmtree(local, ignore_errors=True)
+            raise
+        done = [r for r in results if not r.skipped]
+        say(f"{sum(r.n_frames for r in done)} frames from {len(done)} recording(s); {len(results) - len(done)} skipped")

@@ -1,11 +1,82 @@
-"""CLI commands (filled in by their feature)."""
+"""``depthkit label auto | export | import``: thin-obstacle labels."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
-__all__ = ["register"]
+from cli.common import say, user_errors
+
+__all__ = ["label_app", "register"]
+
+label_app = typer.Typer(help="Thin-obstacle labels: decide from width, propose, round-trip with CVAT.",
+                        no_args_is_help=True)
+
+
+@label_app.command("auto")
+@user_errors
+def auto(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    max_width_m: Annotated[float, typer.Option("--max-width-m", help="Thin below this cross-section (m)")] = 0.05,
+    shard: Annotated[str | None, typer.Option("--shard", help="Only this shard")] = None,
+    propose_: Annotated[bool, typer.Option("--propose/--no-propose",
+                                           help="Also propose thin structures on unlabeled real frames")] = False,
+    min_pixels: Annotated[int, typer.Option("--min-pixels", help="Smallest proposal in pixels")] = 40,
+) -> None:
+    """Set objects' thin flag from their measured width (sim objects keep their true width)."""
+    from depthkit.label import label_auto, propose
+    from depthkit.progress import make_progress
+    from depthkit.store import open_store
+
+    s = open_store(store, "a")
+    n = 1 if shard else len(s.shard_ids())
+    with make_progress() as progress:
+        task = progress.add_task("label auto", total=n * (2 if propose_ else 1), rate="")
+        report = label_auto(s, max_width_m, shard, on_shard=lambda _sid: progress.advance(task))
+        proposed = propose(s, max_width_m, shard, min_pixels=min_pixels,
+                           on_shard=lambda _sid: progress.advance(task)) if propose_ else None
+    say(f"{s.path}: {report.total('thin')} thin of {report.total('objects')} objects in "
+        f"{len(report.shards)} shards ({report.total('rewritten')} rewritten)")
+    if proposed is not None:
+        say(f"  {proposed.total('proposals')} proposals on {proposed.total('frames')} unlabeled real frames")
+
+
+@label_app.command("export")
+@user_errors
+def export(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    out: Annotated[Path, typer.Argument(help="Folder for images/ and annotations/instances_default.json")],
+    shard: Annotated[str | None, typer.Option("--shard", help="Only this shard")] = None,
+) -> None:
+    """Write frames and a COCO instances file (RLE masks, proposals included) for CVAT or Label Studio."""
+    from depthkit.label import export_coco
+    from depthkit.progress import make_progress
+    from depthkit.store import open_store
+
+    s = open_store(store)
+    total = s.shard(shard).n_frames if shard else sum(sh.n_frames for sh in s.shards())
+    with make_progress() as progress:
+        task = progress.add_task("export", total=total, rate="")
+        path = export_coco(s, out, shard, on_frame=lambda: progress.advance(task))
+    say(f"wrote {total} frames and {path}")
+
+
+@label_app.command("import")
+@user_errors
+def import_(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    coco_json: Annotated[Path, typer.Argument(help="COCO instances JSON from the labeling tool")],
+) -> None:
+    """Read COCO masks back as thin-obstacle instances, replacing those frames' labels atomically."""
+    from depthkit.label import import_coco
+    from depthkit.store import open_store
+
+    done = import_coco(open_store(store, "a"), coco_json)
+    say(f"imported {sum(done.values())} instances into {len(done)} shard(s)")
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to `app`."""
+    """Add ``depthkit label`` to the root `app`."""
+    app.add_typer(label_app, name="label")

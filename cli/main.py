@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli import ingest_nyu, ingest_realsense, ingest_sim, label
+from cli import data, episodes, ingest_nyu, ingest_realsense, ingest_sim, label
 from cli import store as store_commands
 from cli.common import say, user_errors
 from cli.ingest import ingest_app
@@ -27,6 +27,8 @@ ingest_realsense.register(ingest_app)
 ingest_nyu.register(ingest_app)
 ingest_sim.register(ingest_app)
 label.register(app)
+data.register(app)
+episodes.register(app)
 
 
 @app.command()

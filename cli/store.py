@@ -54,6 +54,15 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     @user_errors
+    def migrate(store: Annotated[str, typer.Argument(help="Store path")]) -> None:
+        """Upgrade a store to the current format version."""
+        from depthkit.store.migrate import migrate as run_migrations
+
+        passed = run_migrations(store)
+        say(f"{store}: migrated from version {passed[0]}" if passed else f"{store}: already at the current version")
+
+    @app.command()
+    @user_errors
     def preview(
         store: Annotated[str, typer.Argument(help="Store path or URL")],
         out: Annotated[Path, typer.Argument(help="PNG file to write")],

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-__all__ = ["Intrinsics", "FittedFrame", "fit_frame", "fit_intrinsics", "Fit", "Resample"]
+__all__ = ["Fit", "FittedFrame", "Intrinsics", "Resample", "fit_depth", "fit_frame", "fit_image", "fit_intrinsics"]
 
 Fit = Literal["crop", "stretch"]
 Resample = Literal["mindepth", "nearest"]
@@ -156,3 +156,57 @@ def fit_frame(
         color=out_color,
         intrinsics=fit_intrinsics(intrinsics, (src_h, src_w), out_hw, fit),
     )
+
+
+def _min_footprints(a: np.ndarray, n_out: int, axis: int) -> np.ndarray:
+    """Minimum over the footprints of `_bounds` along `axis` (as ``minimum.reduceat``, faster).
+
+    Footprints are short when shrinking, so one strided minimum per footprint offset beats
+    ``reduceat``'s per-segment loop by an order of magnitude.
+    """
+    n = a.shape[axis]
+    starts = _bounds(n, n_out)
+    sizes = np.diff(np.append(starts, n))
+    view = a if axis == 0 else a.T
+    out = view[starts]
+    for j in range(1, int(sizes.max())):
+        longer = np.flatnonzero(sizes > j)
+        out[longer] = np.minimum(out[longer], view[starts[longer] + j])
+    return out if axis == 0 else np.ascontiguousarray(out.T)
+
+
+def fit_depth(
+    depth: np.ndarray, out_hw: tuple[int, int], *, fit: Fit = "crop"
+) -> np.ndarray:
+    """Closest valid depth per output footprint, as `fit_frame` with ``resample="mindepth"``.
+
+    Depth only (no instances or colour to follow), in the input's own dtype and units, so
+    that raw sensor integers can be reduced before they are scaled to metres. Invalid
+    input is 0 (integers) or <= 0, NaN and inf (floats); invalid output is 0.
+    """
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be 2-D, got shape {depth.shape}")
+    src_h, src_w = depth.shape
+    out_h, out_w = out_hw
+    y0, x0, h, w = _crop_box(src_h, src_w, out_h, out_w, fit)
+    crop = depth[y0 : y0 + h, x0 : x0 + w]
+    if np.issubdtype(crop.dtype, np.unsignedinteger):
+        keys = crop - crop.dtype.type(1)  # 0 wraps to the largest value and loses every minimum
+    else:
+        with np.errstate(invalid="ignore"):
+            keys = np.where(np.isfinite(crop) & (crop > 0), crop, np.inf).astype(crop.dtype)
+    keys = _min_footprints(keys, out_h, axis=0) if out_h <= h else keys[_centres(h, out_h)]
+    keys = _min_footprints(keys, out_w, axis=1) if out_w <= w else keys[:, _centres(w, out_w)]
+    if np.issubdtype(keys.dtype, np.unsignedinteger):
+        return keys + keys.dtype.type(1)
+    return np.where(np.isfinite(keys), keys, 0).astype(keys.dtype)
+
+
+def fit_image(image: np.ndarray, out_hw: tuple[int, int], *, fit: Fit = "crop") -> np.ndarray:
+    """An (H, W[, C]) image cropped/scaled to `out_hw` by the crop box of `fit_frame`, nearest pixel."""
+    src_h, src_w = image.shape[:2]
+    out_h, out_w = out_hw
+    y0, x0, h, w = _crop_box(src_h, src_w, out_h, out_w, fit)
+    rows = _centres(h, out_h) + y0
+    cols = _centres(w, out_w) + x0
+    return image[rows[:, None], cols[None, :]]

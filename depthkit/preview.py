@@ -1,4 +1,4 @@
-"""Contact sheets of a store: depth, valid mask and instances per frame, thin ones highlighted."""
+"""Contact sheets of a store: depth, valid mask, instances (thin ones highlighted) and loss weights per frame."""
 
 from __future__ import annotations
 
@@ -8,13 +8,30 @@ import numpy as np
 
 from depthkit import viz
 from depthkit.errors import InputError
+from depthkit.label.weights import WeightConfig, thin_weights
 from depthkit.store.store import Store
 
-__all__ = ["preview", "frame_tiles"]
+__all__ = ["frame_tiles", "preview", "weight_tile"]
+
+
+def weight_tile(depth_m: np.ndarray, valid: np.ndarray, instances: np.ndarray, thin_ids: list[int],
+                max_depth_m: float, config: WeightConfig | None = None) -> tuple[np.ndarray, float]:
+    """The seVAE weights ν as a heat map over grey depth, thin instances outlined; (RGB, max ν)."""
+    cfg = config or WeightConfig()
+    nu = thin_weights(instances, thin_ids, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
+    grey = np.repeat((np.clip(1.0 - depth_m / max_depth_m, 0, 1) * 160 * valid)[..., None], 3, axis=2)
+    top = float(nu.max(initial=1.0))
+    heat = viz.colorize_heat(nu, vmax=top).astype(np.float32)
+    heavy = (nu != 1)[..., None]
+    rgb = np.where(heavy, heat, grey).astype(np.uint8)  # weight 1: plain grey depth
+    thin = np.isin(instances, np.asarray(thin_ids, dtype=instances.dtype)) & (instances > 0)
+    if thin.any():
+        viz.outline(rgb, thin, (0, 255, 255))
+    return np.ascontiguousarray(rgb), top
 
 
 def frame_tiles(store: Store, shard_id: str, frame: int, tile_height: int) -> list[np.ndarray]:
-    """The tiles of one frame: depth, valid mask, instances."""
+    """The tiles of one frame: depth, valid mask, instances, loss weights."""
     shard = store.shard(shard_id)
     arrays = shard.read(["depth", "valid", "instances"], frame, frame + 1)
     depth = arrays["depth"][0].astype(np.float32) * store.meta.depth_unit_m
@@ -27,8 +44,11 @@ def frame_tiles(store: Store, shard_id: str, frame: int, tile_height: int) -> li
         viz.label_tile(viz.resize(viz.colorize_depth(depth, store.meta.max_depth_m, valid), tile_height),
                        f"{shard_id}[{frame}] depth"),
         viz.label_tile(viz.resize(viz.colorize_mask(valid), tile_height), "valid"),
-        viz.label_tile(viz.resize(viz.colorize_instances(inst, thin_ids), tile_height), f"instances ({len(thin_ids)} thin)"),
+        viz.label_tile(viz.resize(viz.colorize_instances(inst, thin_ids), tile_height),
+                       f"instances ({len(thin_ids)} thin)"),
     ]
+    heat, top = weight_tile(depth, valid, inst, thin_ids, store.meta.max_depth_m)
+    tiles.append(viz.label_tile(viz.resize(heat, tile_height), f"weights nu (max {top:.0f})"))
     return tiles
 
 

@@ -70,7 +70,7 @@ def colorize_heat(values: np.ndarray, vmax: float | None = None) -> np.ndarray:
 
 def label_tile(rgb: np.ndarray, text: str) -> np.ndarray:
     out = np.ascontiguousarray(rgb.copy())
-    scale = max(0.35, out.shape[0] / 400)
+    scale = min(max(0.35, out.shape[0] / 400), 0.6)
     cv2.putText(out, text, (4, int(14 * scale / 0.35)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(out, text, (4, int(14 * scale / 0.35)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
     return out

@@ -13,6 +13,8 @@ __all__ = [
     "VERSION",
     "ATTRS_KEY",
     "SHARDS",
+    "EPISODES",
+    "DATAPOINTS",
     "STAGING",
     "SOURCE_KINDS",
     "FRAME_ARRAYS",
@@ -28,6 +30,8 @@ FORMAT: Final = "depthkit.store"
 VERSION: Final = 1
 ATTRS_KEY: Final = "depthkit"  # every depthkit attribute lives under this key
 SHARDS: Final = "shards"
+EPISODES: Final = "episodes"  # collision-episode shards: frame arrays plus per-step state/action
+DATAPOINTS: Final = "datapoints"  # named CPN datapoint sets indexing episode frames
 STAGING: Final = ".staging"  # shards under construction; never read
 SOURCE_KINDS: Final = ("realsense", "ros", "nyu", "sim")
 

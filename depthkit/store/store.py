@@ -65,12 +65,13 @@ def _local_path(path: str) -> Path:
 class Shard:
     """One committed shard: attributes at hand, arrays opened on first use."""
 
-    def __init__(self, store: Store, shard_id: str, group: zarr.Group) -> None:
+    def __init__(self, store: Store, shard_id: str, group: zarr.Group, root: str = fmt.SHARDS) -> None:
         self.store = store
         self.id = shard_id
+        self.root = root
         self._group = group
         attrs = dict(group.attrs.get(fmt.ATTRS_KEY, {}))
-        validate(attrs, "store.schema.json", "shard", f"{store.path}/shards/{shard_id}")
+        validate(attrs, "store.schema.json", "shard", f"{store.path}/{root}/{shard_id}")
         self.attrs: dict[str, Any] = attrs
 
     def __repr__(self) -> str:
@@ -110,7 +111,7 @@ class Shard:
     def array(self, name: str) -> zarr.Array:
         """The lazily opened zarr array `name` (``depth``, ``valid``, ...)."""
         if not self.has(name):
-            raise StoreError(f"{self.store.path}/shards/{self.id}: has no array {name!r}")
+            raise StoreError(f"{self.store.path}/{self.root}/{self.id}: has no array {name!r}")
         arr = self._group[name]
         assert isinstance(arr, zarr.Array)
         return arr
@@ -156,7 +157,7 @@ class Shard:
     def nbytes_stored(self) -> int:
         if not _is_local(self.store.path):
             return 0
-        root = _local_path(self.store.path) / fmt.SHARDS / self.id
+        root = _local_path(self.store.path) / self.root / self.id
         return sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
 
 
@@ -183,15 +184,20 @@ class Store:
         return _is_local(self.path)
 
     # -- shards -------------------------------------------------------------------------
-    def _shards_group(self) -> zarr.Group:
+    def _shards_group(self, root: str = fmt.SHARDS) -> zarr.Group | None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # foreign folders are not shards
-            grp = zarr.open_group(self.group.store, path=fmt.SHARDS, mode="r")
+            try:
+                grp = zarr.open_group(self.group.store, path=root, mode="r")
+            except (FileNotFoundError, zarr.errors.GroupNotFoundError):
+                return None
         return grp
 
-    def shard_ids(self) -> list[str]:
-        """Committed shards, sorted. Shards under construction are never listed."""
-        grp = self._shards_group()
+    def shard_ids(self, root: str = fmt.SHARDS) -> list[str]:
+        """Committed shards (of `root`: shards or episodes), sorted; never those under construction."""
+        grp = self._shards_group(root)
+        if grp is None:
+            return []
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             ids = []
@@ -200,15 +206,17 @@ class Store:
                     ids.append(name)
         return sorted(ids)
 
-    def shard(self, shard_id: str) -> Shard:
-        grp = self._shards_group()
+    def shard(self, shard_id: str, root: str = fmt.SHARDS) -> Shard:
+        grp = self._shards_group(root)
         try:
+            if grp is None:
+                raise KeyError(shard_id)
             member = grp[shard_id]
         except KeyError:
-            raise StoreError(f"{self.path}: no shard {shard_id!r}") from None
+            raise StoreError(f"{self.path}: no {root[:-1]} {shard_id!r}") from None
         if not isinstance(member, zarr.Group) or member.attrs.get(fmt.ATTRS_KEY, {}).get("complete") is not True:
-            raise StoreError(f"{self.path}: no committed shard {shard_id!r}")
-        return Shard(self, shard_id, member)
+            raise StoreError(f"{self.path}: no committed {root[:-1]} {shard_id!r}")
+        return Shard(self, shard_id, member, root)
 
     def shards(self, kind: str | None = None) -> Iterator[Shard]:
         for sid in self.shard_ids():
@@ -230,18 +238,18 @@ class Store:
         if self.mode != "a":
             raise StoreError(f"{self.path}: store is open read-only")
 
-    def remove_shard(self, shard_id: str) -> None:
+    def remove_shard(self, shard_id: str, root: str = fmt.SHARDS) -> None:
         """Remove a committed shard: it disappears at once (moved aside, then deleted)."""
         self.require_writable()
-        self.shard(shard_id)  # raises if absent
+        self.shard(shard_id, root)  # raises if absent
         if self.is_local:
-            root = self.local_path
-            trash = root / fmt.STAGING / f"{shard_id}.removed.{os.getpid()}.{os.urandom(4).hex()}"
+            base = self.local_path
+            trash = base / fmt.STAGING / f"{shard_id}.removed.{os.getpid()}.{os.urandom(4).hex()}"
             trash.parent.mkdir(parents=True, exist_ok=True)
-            os.rename(root / fmt.SHARDS / shard_id, trash)
+            os.rename(base / root / shard_id, trash)
             shutil.rmtree(trash, ignore_errors=True)
         else:
-            shards = zarr.open_group(self.group.store, path=fmt.SHARDS, mode="r+")
+            shards = zarr.open_group(self.group.store, path=root, mode="r+")
             del shards[shard_id]
 
     def stale_staging(self) -> list[str]:

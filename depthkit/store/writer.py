@@ -102,16 +102,20 @@ class ShardWriter:
         replace: bool = False,
         extra: dict[str, Any] | None = None,
         geometry: dict[str, Any] | None = None,
+        root: str = fmt.SHARDS,
     ) -> None:
         store.require_writable()
         if not shard_id or "/" in shard_id or shard_id.startswith("."):
             raise InputError(f"{store.path}: invalid shard id {shard_id!r}")
         if source.kind not in fmt.SOURCE_KINDS:
             raise InputError(f"{store.path}: unknown source kind {source.kind!r}")
-        if not replace and shard_id in store.shard_ids():
+        if root not in (fmt.SHARDS, fmt.EPISODES):
+            raise InputError(f"{store.path}: shards live under {fmt.SHARDS}/ or {fmt.EPISODES}/, not {root!r}")
+        if not replace and shard_id in store.shard_ids(root):
             raise ShardExistsError(f"{store.path}: shard {shard_id!r} already exists (use --replace)")
         self.store = store
         self.shard_id = shard_id
+        self.root = root
         self.replace = replace
         self.with_color = with_color
         self._attrs: dict[str, Any] = {
@@ -132,6 +136,7 @@ class ShardWriter:
         self._hw = (meta.height, meta.width)
         self._block: dict[str, np.ndarray] = {}
         self._timestamps: list[int] = []
+        self._steps: dict[str, list[np.ndarray]] = {}  # small per-frame arrays (state, action, ...)
         self._objects = _Objects()
         self._n = 0  # frames appended
         self._flushed = 0  # frames handed to the background writer
@@ -146,7 +151,7 @@ class ShardWriter:
             self._group = zarr.open_group(str(self._staging_path), mode="w-")
         else:  # no atomic rename: build in place, the "complete" marker comes last
             self._staging_path = None
-            self._staging_rel = f"{fmt.SHARDS}/{shard_id}"
+            self._staging_rel = f"{root}/{shard_id}"
             self._group = zarr.open_group(store.group.store, path=self._staging_rel, mode="w")
 
     # -- appending ----------------------------------------------------------------------
@@ -162,8 +167,13 @@ class ShardWriter:
         valid: np.ndarray | None = None,
         instances: np.ndarray | None = None,
         color: np.ndarray | None = None,
+        step: dict[str, Any] | None = None,
     ) -> int:
-        """Add one frame already at store size; returns its index in the shard."""
+        """Add one frame already at store size; returns its index in the shard.
+
+        `step` holds small per-frame values (e.g. an episode's ``state``, ``action``,
+        ``collided``), stored as arrays of that name with the frame axis first.
+        """
         h, w = self._hw
         if depth_m.shape != (h, w):
             raise InputError(f"{self.shard_id}: frame is {depth_m.shape}, store is {h}x{w}")
@@ -185,6 +195,12 @@ class ShardWriter:
                 raise InputError(f"{self.shard_id}: frame {self._n} lacks a {h}x{w}x3 colour image")
             block["color"][j] = color
         self._timestamps.append(int(timestamp_ns))
+        if step:
+            if self._n and set(step) != set(self._steps):
+                raise InputError(f"{self.shard_id}: frame {self._n} has step values {sorted(step)}, "
+                                 f"earlier frames {sorted(self._steps)}")
+            for key, value in step.items():
+                self._steps.setdefault(key, []).append(np.asarray(value))
         index = self._n
         self._n += 1
         if self._n - self._flushed == fmt.FRAMES_PER_SHARD:
@@ -197,6 +213,10 @@ class ShardWriter:
             name: np.empty((fmt.FRAMES_PER_SHARD, *self._hw, *fmt.FRAME_ARRAYS[name][1]), fmt.FRAME_ARRAYS[name][0])
             for name in names
         }
+
+    def set_extra(self, **facts: Any) -> None:
+        """Add source-specific facts to the shard's ``extra`` attributes before commit."""
+        self._attrs.setdefault("extra", {}).update(facts)
 
     def add_object(
         self, frame: int, instance: int, *, pixels: int, width_m: float, thin: bool, label: str
@@ -260,14 +280,18 @@ class ShardWriter:
             f.result()
         ts = self._group.create_array("timestamp_ns", shape=(self._n,), dtype="int64", chunks=(max(self._n, 1),))
         ts[:] = np.asarray(self._timestamps, dtype=np.int64)
+        for key, values in self._steps.items():
+            stacked = np.stack(values)
+            arr = self._group.create_array(key, shape=stacked.shape, dtype=stacked.dtype, chunks=stacked.shape)
+            arr[...] = stacked
         write_objects(self._group, vars(self._objects))
         self._attrs["n_frames"] = self._n
         self._attrs["labeled"] = any(self._objects.thin)
-        validate(self._attrs, "store.schema.json", "shard", f"{self.store.path}/shards/{self.shard_id}")
+        validate(self._attrs, "store.schema.json", "shard", f"{self.store.path}/{self.root}/{self.shard_id}")
         self._group.attrs[fmt.ATTRS_KEY] = self._attrs  # the commit marker comes last
         self._closed = True
         if self._staging_path is not None:
-            publish(self.store, self._staging_path, self.shard_id, replace=self.replace)
+            publish(self.store, self._staging_path, self.shard_id, replace=self.replace, root=self.root)
         return self.shard_id
 
     def abort(self) -> None:
@@ -279,7 +303,7 @@ class ShardWriter:
         if self._staging_path is not None:
             shutil.rmtree(self._staging_path, ignore_errors=True)
         else:
-            shards = zarr.open_group(self.store.group.store, path=fmt.SHARDS, mode="r+")
+            shards = zarr.open_group(self.store.group.store, path=self.root, mode="r+")
             if self.shard_id in shards:
                 del shards[self.shard_id]
 
@@ -293,9 +317,12 @@ class ShardWriter:
             self.abort()
 
 
-def publish(store: Store, staging: Path, shard_id: str, *, replace: bool) -> None:
-    """Move a complete staging folder to ``shards/<shard_id>`` atomically."""
-    target = store.local_path / fmt.SHARDS / shard_id
+def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: str = fmt.SHARDS) -> None:
+    """Move a complete staging folder to ``<root>/<shard_id>`` atomically."""
+    (store.local_path / root).mkdir(exist_ok=True)
+    if not (store.local_path / root / "zarr.json").exists():
+        zarr.open_group(store.group.store, path=root, mode="a")
+    target = store.local_path / root / shard_id
     old: Path | None = None
     if target.exists():
         if not replace:

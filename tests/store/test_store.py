@@ -194,3 +194,16 @@ def test_summary_counts(tmp_path: Path, rng) -> None:
     assert s["frames"] == 3 and s["kinds"]["sim"]["frames"] == 3 and s["labeled_frames"] == 3
     assert s["bytes_on_disk"] > 0 and s["compression_ratio"] > 0
     json.dumps(s)
+
+
+def test_migrate_current_store_is_a_no_op_and_newer_is_refused(tmp_path: Path) -> None:
+    from depthkit.store.migrate import migrate
+
+    create_store(tmp_path / "s.zarr")
+    before = tree_digest(tmp_path / "s.zarr")
+    assert migrate(tmp_path / "s.zarr") == []
+    assert tree_digest(tmp_path / "s.zarr") == before
+    g = zarr.open_group(str(tmp_path / "s.zarr"), mode="r+")
+    g.attrs["depthkit"] = dict(g.attrs["depthkit"]) | {"version": 2}
+    with pytest.raises(StoreVersionError):
+        migrate(tmp_path / "s.zarr")

@@ -1,0 +1,74 @@
+"""Collision-episode collection speed: steps/s and where the time goes; datapoints built/s.
+
+Usage: python bench/episodes.py [--steps 300] [--preset dense]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from depthkit.episodes.collect import CollectConfig, collides
+from depthkit.episodes.datapoints import episode_datapoints
+from depthkit.episodes.dynamics import Robot, RobotState
+from depthkit.episodes.primitives import from_reference, sample_primitive, to_reference
+from depthkit.geometry import Intrinsics
+from depthkit.sim.poses import camera_matrix
+from depthkit.sim.render import Renderer
+from depthkit.sim.world import generate_world, preset_config
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--preset", default="dense")
+    args = ap.parse_args()
+    cfg = CollectConfig(preset=args.preset)
+    world = generate_world(preset_config(args.preset, seed=0))
+    renderer = Renderer(480, 270, Intrinsics.from_fov(480, 270, 87.0), 10.0)
+    robot = Robot(cfg.robot, cfg.timing)
+    rng = np.random.default_rng(0)
+    t_render = t_dyn = t_coll = 0.0
+    state = RobotState(position=np.array([5.0, 0.0, 1.5]))
+    world.signed_distance(state.position[None])  # build the collision model outside the timing
+    renderer.render(world, camera_matrix(state.position, 0.0))
+    steps = 0
+    t0 = time.perf_counter()
+    reference = to_reference(sample_primitive(rng, 2.0), 0.0)
+    while steps < args.steps:
+        t = time.perf_counter()
+        renderer.render(world, camera_matrix(state.position, state.yaw, state.pitch, state.roll))
+        t_render += time.perf_counter() - t
+        if steps % cfg.timing.horizon == 0:
+            reference = to_reference(sample_primitive(rng, cfg.timing.v_max, state.pitch), state.yaw)
+        t = time.perf_counter()
+        path = robot.act(state, from_reference(reference, state.yaw))
+        t_dyn += time.perf_counter() - t
+        t = time.perf_counter()
+        pos = np.stack([s.position for s in path[:: cfg.timing.substeps_per_frame]] + [path[-1].position])
+        hit = collides(world, pos, cfg.robot.radius).any()
+        t_coll += time.perf_counter() - t
+        state = RobotState(position=np.array([5.0 + rng.uniform(0, 40), rng.uniform(-20, 20), 1.5])) if hit else path[-1]
+        steps += 1
+    total = time.perf_counter() - t0
+    print(f"collected {steps} steps in a {args.preset} world at 480x270: {steps / total:.1f} steps/s")
+    print(f"  render      {t_render / steps * 1e3:7.2f} ms/step ({t_render / total:5.1%})")
+    print(f"  dynamics    {t_dyn / steps * 1e3:7.2f} ms/step ({t_dyn / total:5.1%}, "
+          f"{cfg.timing.substeps_per_action} substeps)")
+    print(f"  collision   {t_coll / steps * 1e3:7.2f} ms/step ({t_coll / total:5.1%})")
+    r = 2000
+    states = rng.normal(size=(r, 6)).astype(np.float32)
+    actions = rng.normal(size=(r, 4)).astype(np.float32)
+    collided = np.zeros(r, bool)
+    collided[-1] = True
+    t = time.perf_counter()
+    dp = episode_datapoints(states, actions, collided, horizon=15, v_max=2.0, rng=rng)
+    dt = time.perf_counter() - t
+    print(f"datapoints built: {len(dp) / dt:.0f}/s ({len(dp)} from one {r}-step episode)")
+    renderer.close()
+
+
+if __name__ == "__main__":
+    main()

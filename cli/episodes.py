@@ -1,0 +1,94 @@
+"""``depthkit episodes collect | build | stats | plot``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli.common import say, user_errors
+from depthkit.store import create_store, open_store
+
+__all__ = ["register"]
+
+episodes_app = typer.Typer(help="Collision episodes in simulation and CPN datapoints.", no_args_is_help=True)
+
+
+@episodes_app.command()
+@user_errors
+def collect(
+    store: Annotated[str, typer.Argument(help="Store path (created when missing)")],
+    preset: Annotated[str, typer.Option(help="sparse, medium or dense")] = "dense",
+    episodes: Annotated[int, typer.Option(help="Number of episodes")] = 20,
+    seed: Annotated[int, typer.Option(help="Seed")] = 0,
+    timeout: Annotated[float, typer.Option(help="Episode time limit (s)")] = 30.0,
+    horizon: Annotated[int, typer.Option(help="Action steps T per sequence")] = 15,
+    v_max: Annotated[float, typer.Option(help="Top speed (m/s)")] = 2.0,
+    radius: Annotated[float, typer.Option(help="Robot collision radius (m)")] = 0.3,
+    per_world: Annotated[int, typer.Option(help="Episodes per world")] = 20,
+    backend: Annotated[str, typer.Option(help="egl or osmesa")] = "egl",
+    replace: Annotated[bool, typer.Option(help="Collect again what exists")] = False,
+) -> None:
+    """Fly random motion primitives until collision or timeout, recording what the camera saw."""
+    from depthkit.episodes.collect import CollectConfig, collect_episodes
+    from depthkit.episodes.dynamics import RobotConfig, Timing
+
+    cfg = CollectConfig(preset=preset, episodes=episodes, seed=seed, timeout_s=timeout, episodes_per_world=per_world,
+                        timing=Timing(horizon=horizon, v_max=v_max), robot=RobotConfig(radius=radius))
+    ids = collect_episodes(create_store(store, exist_ok=True), cfg, backend=backend, replace=replace, say=say)
+    say(f"{len(ids)} episode shard(s) in {store}: {', '.join(ids)}")
+
+
+@episodes_app.command()
+@user_errors
+def build(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    flip: Annotated[bool, typer.Option(help="Add left-right mirrored datapoints")] = False,
+    balance: Annotated[float | None, typer.Option(help="Replicate positives up to this ratio")] = None,
+    out: Annotated[str, typer.Option(help="Name of the datapoint set")] = "default",
+    seed: Annotated[int, typer.Option(help="Seed of the random padding")] = 0,
+) -> None:
+    """Build CPN datapoints (index, action sequences, labels) from the episodes."""
+    from depthkit.episodes.build import build_datapoints
+
+    dp = build_datapoints(open_store(store, "a"), name=out, flip=flip, balance_ratio=balance, seed=seed)
+    say(f"datapoints {out!r}: {len(dp)} (positive ratio {dp.positive_ratio:.3f})")
+
+
+@episodes_app.command()
+@user_errors
+def stats(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
+) -> None:
+    """Episodes, steps, collision rate, lengths, positive ratio."""
+    from depthkit.episodes.build import episode_stats
+
+    s = episode_stats(open_store(store))
+    if as_json:
+        say(json.dumps(s, indent=2))
+        return
+    say(f"{s['episodes']} episodes in {s['episode_shards']} world(s), {s['steps']} steps, "
+        f"collision rate {s['collision_rate']:.0%}, length {s['length_mean']} ({s['length_min']}..{s['length_max']})")
+    for name, d in s["datapoint_sets"].items():
+        say(f"  datapoints {name!r}: {d['datapoints']}, positive ratio {d['positive_ratio']:.3f}, T = {d['horizon']}")
+
+
+@episodes_app.command()
+@user_errors
+def plot(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    out: Annotated[Path, typer.Argument(help="PNG to write")],
+    episode: Annotated[int, typer.Option(help="Episode number within the world")] = 0,
+    shard: Annotated[str | None, typer.Option(help="Episode shard (world); default the first")] = None,
+) -> None:
+    """Top-down map with the trajectory, the collision point and camera frames."""
+    from depthkit.episodes.plot import plot_episode
+
+    say(f"wrote {plot_episode(open_store(store), out, shard_id=shard, episode=episode)}")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(episodes_app, name="episodes")

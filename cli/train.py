@@ -1,0 +1,97 @@
+"""``depthkit train sevae``, ``depthkit eval recon``, ``depthkit encode`` and ``depthkit export-model``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli.common import say, user_errors
+
+__all__ = ["eval_app", "register", "train_app"]
+
+train_app = typer.Typer(help="Train models from a store.", no_args_is_help=True)
+eval_app = typer.Typer(help="Evaluate trained models.", no_args_is_help=True)
+
+
+@train_app.command("sevae")
+@user_errors
+def sevae(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    out: Annotated[Path, typer.Option(help="Run directory (config, metrics, pictures, checkpoints)")],
+    split: Annotated[str, typer.Option(help="Split name (see 'depthkit split')")] = "default",
+    epochs: Annotated[int, typer.Option(help="Epochs in total (with --resume: up to this many)")] = 40,
+    batch: Annotated[int, typer.Option(help="Frames per batch (per process under torchrun)")] = 64,
+    lr: Annotated[float, typer.Option(help="Adam learning rate")] = 1e-4,
+    beta: Annotated[float, typer.Option(help="KL weight beta (scaled by J/(H*W))")] = 1.0,
+    vanilla: Annotated[bool, typer.Option("--vanilla", help="Unweighted loss (nu = 1): the vanilla VAE")] = False,
+    size: Annotated[str | None, typer.Option(help="Model input HxW, e.g. 135x240; default: the store's")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation, order and augmentation")] = 0,
+    workers: Annotated[int, typer.Option(help="DataLoader worker processes")] = 2,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from last.pt")] = False,
+) -> None:
+    """Train the seVAE (or with --vanilla the vanilla VAE) on the train side of a split."""
+    from depthkit.train import SeVAEConfig, train_sevae
+
+    config = SeVAEConfig(store=store, out=str(out), split=split, epochs=epochs, batch=batch, lr=lr, beta=beta,
+                         vanilla=vanilla, size=size, seed=seed, workers=workers, resume=resume)
+    result = train_sevae(config, say=say)
+    say(f"checkpoint: {result.checkpoint}")
+
+
+@eval_app.command("recon")
+@user_errors
+def recon(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    checkpoint: Annotated[list[Path] | None, typer.Option(help="A model checkpoint (repeatable)")] = None,
+    split: Annotated[str, typer.Option(help="Split name")] = "default",
+    side: Annotated[str, typer.Option(help="train or val")] = "val",
+    fft: Annotated[bool, typer.Option("--fft", help="Include the 64-coefficient FFT baseline")] = False,
+    out: Annotated[Path | None, typer.Option(help="Folder for recon.csv, recon.md and recon.png")] = None,
+    size: Annotated[str | None, typer.Option(help="HEIGHTxWIDTH when only --fft is given")] = None,
+) -> None:
+    """Reconstruction MSE per source group, whole image and thin-obstacle pixels (the paper's Table I)."""
+    from depthkit.errors import InputError
+    from depthkit.eval import evaluate_recon
+
+    if side not in ("train", "val"):
+        raise InputError(f"--side must be train or val, got {side!r}")
+    result = evaluate_recon(store, split=split, side=side, checkpoints=checkpoint or [], fft=fft,  # type: ignore[arg-type]
+                            out=out, size=size, say=say)
+    for f in result.files:
+        say(f"wrote {f}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``train``, ``eval``, ``encode`` and ``export-model`` to `app`."""
+    app.add_typer(train_app, name="train")
+    app.add_typer(eval_app, name="eval")
+
+    @app.command("encode")
+    @user_errors
+    def encode(
+        store: Annotated[str, typer.Argument(help="Store path (local, writable)")],
+        checkpoint: Annotated[Path, typer.Option(help="seVAE checkpoint")],
+        batch: Annotated[int, typer.Option(help="Frames per forward pass")] = 64,
+    ) -> None:
+        """Write each frame's latent mean mu into the store (array 'latent', per shard, atomically)."""
+        from depthkit.models.encode import encode_store
+
+        for shard_id, n in encode_store(store, checkpoint, batch=batch):
+            say(f"{shard_id}: {n} latents")
+
+    @app.command("export-model")
+    @user_errors
+    def export_model(
+        checkpoint: Annotated[Path, typer.Argument(help="seVAE checkpoint")],
+        out: Annotated[Path, typer.Argument(help="ONNX file to write (encoder: depth -> mu)")],
+        torchscript: Annotated[bool, typer.Option("--torchscript", help="Also write OUT.pt (TorchScript)")] = False,
+    ) -> None:
+        """Export the encoder to ONNX and check it against PyTorch on random input."""
+        from depthkit.models.export import export_encoder
+
+        report = export_encoder(checkpoint, out, torchscript=torchscript)
+        say(f"wrote {report.onnx} (max |onnx - torch| = {report.max_abs_diff:.2e})")
+        if report.torchscript is not None:
+            say(f"wrote {report.torchscript}")

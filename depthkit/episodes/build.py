@@ -1,0 +1,151 @@
+"""Datapoint sets in the store: built from episode shards, read back as arrays or a Dataset.
+
+A set lives under ``datapoints/<name>/`` with arrays ``episode`` (position in the attrs'
+``shards`` list), ``frame``, ``state``, ``actions``, ``labels``, ``flipped``, ``padded``; it
+is written under ``.staging/`` and renamed into place, so a set is either complete or absent.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+import warnings
+from typing import Any
+
+import numpy as np
+import zarr
+
+from depthkit import __version__
+from depthkit.episodes.datapoints import Datapoints, balance, concat, episode_datapoints, with_flips
+from depthkit.episodes.errors import EpisodeError
+from depthkit.store import format as fmt
+from depthkit.store.store import Store, utc_now
+
+__all__ = ["build_datapoints", "load_datapoints", "datapoint_names", "episode_stats", "EPISODE_VERSION"]
+
+EPISODE_VERSION = 1
+FIELDS = ("episode", "frame", "state", "actions", "labels", "flipped", "padded")
+
+
+def _episode_arrays(store: Store, shard_id: str) -> dict[str, np.ndarray]:
+    shard = store.shard(shard_id, fmt.EPISODES)
+    version = int(shard.extra.get("episode_version", EPISODE_VERSION))
+    if version > EPISODE_VERSION:
+        raise EpisodeError(f"{store.path}/episodes/{shard_id}: episode format {version} is newer than this depthkit")
+    return {k: np.asarray(shard.array(k)[:]) for k in ("state", "action", "reference", "yaw", "collided", "episode",
+                                                        "step")}
+
+
+def build_datapoints(
+    store: Store,
+    *,
+    name: str = "default",
+    horizon: int | None = None,
+    flip: bool = False,
+    balance_ratio: float | None = None,
+    seed: int = 0,
+    v_max: float | None = None,
+) -> Datapoints:
+    """Datapoints of every episode shard, kept in the store as `name`."""
+    store.require_writable()
+    shard_ids = store.shard_ids(fmt.EPISODES)
+    if not shard_ids:
+        raise EpisodeError(f"{store.path}: no episodes; run 'depthkit episodes collect' first")
+    rng = np.random.default_rng(seed)
+    parts: list[Datapoints] = []
+    for k, sid in enumerate(shard_ids):
+        collect = store.shard(sid, fmt.EPISODES).extra.get("config", {}).get("collect", {})
+        T = horizon or int(collect.get("timing", {}).get("horizon", 15))
+        vmax = v_max or float(collect.get("timing", {}).get("v_max", 2.0))
+        arr = _episode_arrays(store, sid)
+        for e in np.unique(arr["episode"]):
+            rows = np.flatnonzero(arr["episode"] == e)
+            rows = rows[np.argsort(arr["step"][rows])]
+            parts.append(episode_datapoints(arr["state"][rows], arr["action"][rows], arr["collided"][rows],
+                                            horizon=T, v_max=vmax, rng=rng, episode=k, frames=rows,
+                                            references=arr["reference"][rows], yaws=arr["yaw"][rows]))
+    dp = concat(parts)
+    if flip:
+        dp = with_flips(dp)
+    if balance_ratio is not None:
+        dp = balance(dp, balance_ratio, rng, v_max or 2.0)
+    if not len(dp):
+        raise EpisodeError(f"{store.path}: the episodes give no datapoints (all too short for the horizon?)")
+    _write(store, name, dp, {"shards": shard_ids, "horizon": int(dp.actions.shape[1]), "flip": flip,
+                             "balance": balance_ratio, "seed": seed})
+    return dp
+
+
+def _write(store: Store, name: str, dp: Datapoints, attrs: dict[str, Any]) -> None:
+    if not name or "/" in name or name.startswith("."):
+        raise EpisodeError(f"{store.path}: invalid datapoint set name {name!r}")
+    meta = attrs | {"n": len(dp), "positive_ratio": dp.positive_ratio, "created": utc_now(),
+                    "depthkit_version": __version__, "version": EPISODE_VERSION}
+    base = store.local_path
+    staging = base / fmt.STAGING / f"datapoints-{name}.{uuid.uuid4().hex[:12]}"
+    staging.parent.mkdir(parents=True, exist_ok=True)
+    grp = zarr.open_group(str(staging), mode="w-")
+    for f in FIELDS:
+        values = getattr(dp, f)
+        arr = grp.create_array(f, shape=values.shape, dtype=values.dtype, chunks=values.shape or (1,))
+        arr[...] = values
+    grp.attrs[fmt.ATTRS_KEY] = meta
+    (base / fmt.DATAPOINTS).mkdir(exist_ok=True)
+    if not (base / fmt.DATAPOINTS / "zarr.json").exists():
+        zarr.open_group(store.group.store, path=fmt.DATAPOINTS, mode="a")
+    target = base / fmt.DATAPOINTS / name
+    old = None
+    if target.exists():
+        old = staging.parent / f"datapoints-{name}.old.{uuid.uuid4().hex[:12]}"
+        os.rename(target, old)
+    os.rename(staging, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def datapoint_names(store: Store) -> list[str]:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if fmt.DATAPOINTS not in set(store.group.group_keys()):
+            return []
+        grp = store.group[fmt.DATAPOINTS]
+        assert isinstance(grp, zarr.Group)
+        return sorted(grp.group_keys())
+
+
+def load_datapoints(store: Store, name: str = "default") -> tuple[Datapoints, dict[str, Any]]:
+    if name not in datapoint_names(store):
+        raise EpisodeError(f"{store.path}: no datapoint set {name!r}; run 'depthkit episodes build'")
+    grp = store.group[f"{fmt.DATAPOINTS}/{name}"]
+    assert isinstance(grp, zarr.Group)
+    attrs = dict(grp.attrs[fmt.ATTRS_KEY])
+    if int(attrs.get("version", 1)) > EPISODE_VERSION:
+        raise EpisodeError(f"{store.path}/datapoints/{name}: format {attrs['version']} is newer than this depthkit")
+    values = {f: np.asarray(grp[f][...]) for f in FIELDS}  # type: ignore[index]
+    return Datapoints(**values), attrs
+
+
+def episode_stats(store: Store) -> dict[str, Any]:
+    """Episodes, steps, collision rate, lengths and (per datapoint set) positive ratio."""
+    lengths: list[int] = []
+    ends: list[str] = []
+    for sid in store.shard_ids(fmt.EPISODES):
+        info = store.shard(sid, fmt.EPISODES).extra.get("episodes", {})
+        lengths += list(info.get("lengths", []))
+        ends += list(info.get("ends", []))
+    n = len(lengths)
+    sets = {}
+    for name in datapoint_names(store):
+        dp, attrs = load_datapoints(store, name)
+        sets[name] = {"datapoints": len(dp), "positive_ratio": round(dp.positive_ratio, 4), "horizon": attrs["horizon"]}
+    return {
+        "episode_shards": len(store.shard_ids(fmt.EPISODES)),
+        "episodes": n,
+        "steps": int(sum(lengths)),
+        "collision_rate": round(ends.count("collision") / n, 4) if n else 0.0,
+        "length_mean": round(float(np.mean(lengths)), 2) if n else 0.0,
+        "length_min": int(min(lengths)) if n else 0,
+        "length_max": int(max(lengths)) if n else 0,
+        "datapoint_sets": sets,
+    }

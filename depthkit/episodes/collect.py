@@ -1,0 +1,205 @@
+"""Flying random motion primitives through simulated worlds until a collision or a timeout.
+
+Each step renders what the camera saw when the action was chosen, records the partial
+state, the executed action and whether the robot hit something during the step. One
+episode shard per world (``episodes/<id>`` in the store, committed atomically like frame
+shards); a new world every `episodes_per_world` episodes. The world config and each
+episode's seed are kept in the shard, so any episode can be replayed bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from depthkit.episodes.dynamics import Robot, RobotConfig, RobotState, Timing
+from depthkit.episodes.errors import EpisodeError
+from depthkit.episodes.primitives import from_reference, sample_primitive, to_reference
+from depthkit.geometry import Intrinsics
+from depthkit.ingest.common import config_sha256, shard_id_for
+from depthkit.progress import make_progress
+from depthkit.sim.poses import camera_matrix
+from depthkit.sim.render import Renderer
+from depthkit.sim.world import PRESETS, World, generate_world, preset_config
+from depthkit.store import ShardWriter, Source
+from depthkit.store import format as fmt
+from depthkit.store.store import Store
+
+__all__ = ["CollectConfig", "EpisodeRecord", "collect_episodes", "fly_episode", "collides"]
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    preset: str = "dense"
+    episodes: int = 20
+    seed: int = 0
+    timeout_s: float = 30.0
+    episodes_per_world: int = 20
+    flight_height_m: tuple[float, float] = (0.8, 3.0)
+    start_clearance_m: float = 1.0
+    ceiling_m: float | None = None
+    timing: Timing = field(default_factory=Timing)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    hfov_deg: float = 87.0
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise EpisodeError(f"unknown preset {self.preset!r} (choose from {', '.join(PRESETS)})")
+        if self.episodes < 1 or self.episodes_per_world < 1:
+            raise EpisodeError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.timeout_s <= 0:
+            raise EpisodeError(f"--timeout must be positive, got {self.timeout_s}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["flight_height_m"] = list(self.flight_height_m)
+        return d
+
+
+@dataclass
+class EpisodeRecord:
+    states: list[RobotState]
+    partial: list[np.ndarray]
+    actions: list[np.ndarray]  # per step, relative to that step's vehicle frame and yaw
+    references: list[np.ndarray]  # per step, [v_ref in the world frame, yaw target]
+    collided: list[bool]
+    depth: list[np.ndarray]
+    ids: list[np.ndarray]
+    end: str  # "collision" or "timeout"
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def collides(world: World, positions: np.ndarray, radius: float, ceiling_m: float | None = None) -> np.ndarray:
+    """Whether a sphere of `radius` at each position touches the world (ground and ceiling count)."""
+    pts = np.atleast_2d(positions)
+    hit = world.signed_distance(pts) <= radius
+    hit |= pts[:, 2] <= radius
+    if ceiling_m is not None:
+        hit |= pts[:, 2] >= ceiling_m - radius
+    return hit
+
+
+def _start_state(world: World, cfg: CollectConfig, rng: np.random.Generator) -> RobotState:
+    lo, hi = np.asarray(world.bounds[0]), np.asarray(world.bounds[1])
+    for _ in range(500):
+        p = np.array([rng.uniform(lo[0] + 2, hi[0] - 2), rng.uniform(lo[1] + 2, hi[1] - 2),
+                      rng.uniform(*cfg.flight_height_m)])
+        if world.signed_distance(p[None])[0] > cfg.start_clearance_m + cfg.robot.radius:
+            return RobotState(position=p, yaw=float(rng.uniform(-np.pi, np.pi)))
+    raise EpisodeError(f"world {world.name}: no collision-free start with {cfg.start_clearance_m} m clearance "
+                       f"for a robot of radius {cfg.robot.radius} m")
+
+
+def fly_episode(
+    world: World,
+    render: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    cfg: CollectConfig,
+    rng: np.random.Generator,
+    start: RobotState | None = None,
+    policy: Callable[[int, RobotState], np.ndarray] | None = None,
+) -> EpisodeRecord:
+    """One episode; `policy(step, state)` overrides the random primitives (tests, replays)."""
+    robot = Robot(cfg.robot, cfg.timing)
+    t = cfg.timing
+    state = start if start is not None else _start_state(world, cfg, rng)
+    max_steps = max(1, int(round(cfg.timeout_s / t.action_dt)))
+    rec = EpisodeRecord([], [], [], [], [], [], [], "timeout")
+    reference = np.zeros(4)
+    for step in range(max_steps):
+        depth, ids = render(camera_matrix(state.position, state.yaw, state.pitch, state.roll))
+        if policy is not None:
+            reference = to_reference(np.asarray(policy(step, state), np.float32), state.yaw)
+        elif step % t.horizon == 0:  # a new primitive, held in the world frame for T steps
+            reference = to_reference(sample_primitive(rng, t.v_max, state.pitch, cfg.hfov_deg), state.yaw)
+        action = from_reference(reference, state.yaw)
+        path = robot.act(state, action)
+        positions = np.stack([s.position for s in path[:: t.substeps_per_frame]] + [path[-1].position])
+        hit = bool(collides(world, positions, cfg.robot.radius, cfg.ceiling_m).any())
+        rec.states.append(state)
+        rec.partial.append(state.partial())
+        rec.actions.append(action.copy())
+        rec.references.append(reference.astype(np.float32))
+        rec.collided.append(hit)
+        rec.depth.append(depth)
+        rec.ids.append(ids)
+        if hit:
+            rec.end = "collision"
+            break
+        state = path[-1]
+    return rec
+
+
+def collect_episodes(
+    store: Store,
+    cfg: CollectConfig,
+    *,
+    backend: str = "egl",
+    replace: bool = False,
+    say: Callable[[str], None] | None = None,
+) -> list[str]:
+    """Collect `cfg.episodes` episodes into episode shards; returns their ids."""
+    store.require_writable()
+    meta = store.meta
+    intr = Intrinsics.from_fov(meta.width, meta.height, cfg.hfov_deg)
+    n_worlds = -(-cfg.episodes // cfg.episodes_per_world)
+    ids: list[str] = []
+    renderer = Renderer(meta.width, meta.height, intr, meta.max_depth_m, backend=backend)
+    try:
+        with make_progress() as progress:
+            task = progress.add_task("episodes", total=cfg.episodes, rate="")
+            done = 0
+            for w in range(n_worlds):
+                world_cfg = preset_config(cfg.preset, seed=cfg.seed * 1000 + w)
+                world = generate_world(world_cfg, name=f"{cfg.preset}-{cfg.seed}-{w}")
+                config = {"collect": cfg.to_dict(), "world": world_cfg.to_dict(), "world_index": w}
+                sha = config_sha256(config)
+                shard_id = shard_id_for("sim", f"episodes-{world.name}", sha)
+                if shard_id in store.shard_ids(fmt.EPISODES) and not replace:
+                    if say:
+                        say(f"{shard_id}: already collected (use --replace)")
+                    done += min(cfg.episodes_per_world, cfg.episodes - done)
+                    progress.update(task, completed=done)
+                    ids.append(shard_id)
+                    continue
+                n_here = min(cfg.episodes_per_world, cfg.episodes - done)
+                seeds = [int(s) for s in np.random.SeedSequence([cfg.seed, w]).generate_state(n_here)]
+                lengths, ends = [], []
+                with ShardWriter(store, shard_id, source=Source("sim", f"depthkit:episodes/{world.name}", sha),
+                                 sequence=world.name, intrinsics=intr, replace=replace, root=fmt.EPISODES,
+                                 extra={"config": config, "episode_seeds": seeds}) as writer:
+                    for e, seed in enumerate(seeds):
+                        rec = fly_episode(world, lambda pose: renderer.render(world, pose), cfg,
+                                          np.random.default_rng(seed))
+                        for k in range(len(rec)):
+                            s = rec.states[k]
+                            frame = writer.append(
+                                rec.depth[k], timestamp_ns=int(round(k * cfg.timing.action_dt * 1e9)),
+                                instances=rec.ids[k],
+                                step={"state": rec.partial[k], "action": rec.actions[k],
+                                      "reference": rec.references[k],
+                                      "collided": np.bool_(rec.collided[k]), "episode": np.int32(e),
+                                      "step": np.int32(k), "position": s.position.astype(np.float32),
+                                      "yaw": np.float32(s.yaw)},
+                            )
+                            present, counts = np.unique(rec.ids[k], return_counts=True)
+                            for inst, cnt in zip(present, counts, strict=True):
+                                if inst == 0:
+                                    continue
+                                obj = world.object(int(inst))
+                                writer.add_object(frame, int(inst), pixels=int(cnt), width_m=obj.width_m,
+                                                  thin=obj.thin, label=obj.label)
+                        lengths.append(len(rec))
+                        ends.append(rec.end)
+                        done += 1
+                        progress.advance(task)
+                    writer.set_extra(episodes={"lengths": lengths, "ends": ends})
+                    writer.commit()
+                ids.append(shard_id)
+    finally:
+        renderer.close()
+    return ids

@@ -1,0 +1,199 @@
+"""Building ROS image and camera messages, for writing recordings (demo, benchmarks, tests).
+
+The inverse of `depthkit.ingest.ros.decode`, written independently of it: messages go
+through rosbags' own serializers, compressedDepth follows the image_transport plugin's
+layout (12-byte header, PNG or ``cols, rows`` + RVL words) and RVL is a direct rendering
+of its reference encoder.
+"""
+
+from __future__ import annotations
+
+import struct
+from functools import lru_cache
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+__all__ = [
+    "STREAM_INFO_MSG",
+    "RosVersion",
+    "camera_info_msg",
+    "compressed_msg",
+    "encode_compressed_color",
+    "encode_compressed_depth",
+    "encode_rvl",
+    "float32_msg",
+    "image_msg",
+    "stream_info_msg",
+    "typestore_for",
+]
+
+RosVersion = Literal[1, 2]
+STREAM_INFO_MSG = "uint32 fps\nstring encoding\nbool is_recommended\n"
+
+
+@lru_cache(maxsize=2)
+def typestore_for(version: RosVersion) -> Typestore:
+    """The standard types of ROS1 Noetic or ROS2 Humble, plus ``realsense_msgs/msg/StreamInfo``."""
+    store = get_typestore(Stores.ROS1_NOETIC if version == 1 else Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg(STREAM_INFO_MSG, "realsense_msgs/msg/StreamInfo"))
+    return store
+
+
+def _header(ts: Typestore, stamp_ns: int, version: RosVersion, frame_id: str = "camera") -> Any:
+    t = ts.types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    header = ts.types["std_msgs/msg/Header"]
+    return header(seq=0, stamp=t, frame_id=frame_id) if version == 1 else header(stamp=t, frame_id=frame_id)
+
+
+def image_msg(ts: Typestore, version: RosVersion, stamp_ns: int, pixels: np.ndarray, encoding: str) -> Any:
+    """A sensor_msgs/Image holding `pixels` (little-endian, rows packed)."""
+    px = np.ascontiguousarray(pixels)
+    h, w = px.shape[:2]
+    return ts.types["sensor_msgs/msg/Image"](
+        header=_header(ts, stamp_ns, version),
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=0,
+        step=w * px.dtype.itemsize * (px.shape[2] if px.ndim == 3 else 1),
+        data=px.view(np.uint8).ravel(),
+    )
+
+
+def compressed_msg(ts: Typestore, version: RosVersion, stamp_ns: int, fmt: str, data: bytes) -> Any:
+    return ts.types["sensor_msgs/msg/CompressedImage"](
+        header=_header(ts, stamp_ns, version), format=fmt, data=np.frombuffer(data, dtype=np.uint8)
+    )
+
+
+def camera_info_msg(
+    ts: Typestore,
+    version: RosVersion,
+    stamp_ns: int,
+    width: int,
+    height: int,
+    k: tuple[float, float, float, float],
+    distortion_model: str = "plumb_bob",
+) -> Any:
+    fx, fy, cx, cy = k
+    kmat = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], dtype=np.float64)
+    proj = np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], dtype=np.float64)
+    fields: dict[str, Any] = {
+        "header": _header(ts, stamp_ns, version),
+        "height": height,
+        "width": width,
+        "distortion_model": distortion_model,
+        "binning_x": 0,
+        "binning_y": 0,
+        "roi": ts.types["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
+    }
+    names = ("D", "K", "R", "P") if version == 1 else ("d", "k", "r", "p")
+    values = (np.zeros(5), kmat, np.eye(3).ravel(), proj)
+    fields.update(dict(zip(names, values, strict=True)))
+    return ts.types["sensor_msgs/msg/CameraInfo"](**fields)
+
+
+def float32_msg(ts: Typestore, value: float) -> Any:
+    return ts.types["std_msgs/msg/Float32"](data=value)
+
+
+def stream_info_msg(ts: Typestore, fps: int, encoding: str) -> Any:
+    return ts.types["realsense_msgs/msg/StreamInfo"](fps=fps, encoding=encoding, is_recommended=False)
+
+
+class _VleWriter:
+    def __init__(self) -> None:
+        self.words: list[int] = []
+        self.word = 0
+        self.nibbles = 0
+
+    def put(self, value: int) -> None:
+        while True:
+            nibble = value & 0x7
+            value >>= 3
+            if value:
+                nibble |= 0x8
+            self.word = ((self.word << 4) | nibble) & 0xFFFFFFFF
+            self.nibbles += 1
+            if self.nibbles == 8:
+                self.words.append(self.word)
+                self.word = 0
+                self.nibbles = 0
+            if not value:
+                break
+
+    def finish(self) -> bytes:
+        if self.nibbles:
+            self.words.append((self.word << (4 * (8 - self.nibbles))) & 0xFFFFFFFF)
+        return struct.pack(f"<{len(self.words)}I", *self.words)
+
+
+def encode_rvl(values: np.ndarray) -> bytes:
+    """RVL-compress a flat uint16 array (zero runs, then zigzag deltas of the non-zero runs)."""
+    data = [int(v) for v in np.asarray(values, dtype=np.uint16).ravel()]
+    out = _VleWriter()
+    previous = 0
+    i, n = 0, len(data)
+    while i < n:
+        zeros = 0
+        while i < n and data[i] == 0:
+            zeros += 1
+            i += 1
+        out.put(zeros)
+        j = i
+        while j < n and data[j] != 0:
+            j += 1
+        out.put(j - i)
+        for current in data[i:j]:
+            delta = current - previous
+            out.put(2 * delta if delta >= 0 else -2 * delta - 1)
+            previous = current
+        i = j
+    return out.finish()
+
+
+def encode_compressed_depth(
+    depth: np.ndarray,
+    method: Literal["png", "rvl"],
+    *,
+    depth_max: float = 10.0,
+    depth_quantization: float = 100.0,
+) -> tuple[str, bytes]:
+    """(format, data) of the compressedDepth transport for uint16 (16UC1) or float32 metres (32FC1)."""
+    if depth.dtype == np.uint16:
+        raw_encoding = "16UC1"
+        header = struct.pack("<iff", 0, 0.0, 0.0)
+        q = depth
+    elif depth.dtype == np.float32:
+        raw_encoding = "32FC1"
+        quant_a = np.float32(depth_quantization * (depth_quantization + 1.0))
+        quant_b = np.float32(1.0 - quant_a / np.float32(depth_max))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ok = np.isfinite(depth) & (depth > 0) & (depth < depth_max)
+            q = np.where(ok, quant_a / np.where(ok, depth, 1.0) + quant_b, 0).astype(np.uint16)
+        header = struct.pack("<iff", 0, float(quant_a), float(quant_b))
+    else:
+        raise ValueError(f"compressedDepth takes uint16 or float32 depth, got {depth.dtype}")
+    if method == "png":
+        ok, buf = cv2.imencode(".png", q, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok:
+            raise ValueError("PNG encoding failed")
+        body = buf.tobytes()
+    else:
+        h, w = q.shape
+        body = struct.pack("<II", w, h) + encode_rvl(q)
+    return f"{raw_encoding}; compressedDepth {method}", header + body
+
+
+def encode_compressed_color(rgb: np.ndarray, method: Literal["jpeg", "png"] = "jpeg") -> tuple[str, bytes]:
+    """(format, data) of the ``compressed`` image transport for an RGB image."""
+    ok, buf = cv2.imencode(".jpg" if method == "jpeg" else ".png", np.ascontiguousarray(rgb[:, :, ::-1]))
+    if not ok:
+        raise ValueError(f"{method} encoding failed")
+    return f"rgb8; {method} compressed bgr8", buf.tobytes()

@@ -1,0 +1,237 @@
+"""Opening any ROS recording as one stream of (topic, time, bytes).
+
+- ROS1 ``.bag`` files, ROS2 folders (``metadata.yaml`` + ``.db3``/``.mcap``), and bare ROS2
+  storage files or folders without ``metadata.yaml``: through rosbags, whose reader registers
+  custom types (``realsense_msgs/*``) from the recording's own definitions.
+- ``.mcap`` files of the ROS1 profile (``ros1msg`` schemas): through the ``mcap`` library,
+  with their types registered in a ROS1 typestore.
+
+Whatever the underlying library raises on a truncated or corrupt file is reported as one
+`IngestError` naming the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO, Literal
+
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+from depthkit.ingest.errors import IngestError
+
+__all__ = ["Recording", "TopicInfo", "open_recording", "recording_paths"]
+
+Serialization = Literal["ros1", "cdr"]
+_STORAGE_SUFFIXES = (".db3", ".mcap")
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    msgtype: str  # rosbags style: "sensor_msgs/msg/Image"
+    count: int
+
+
+def _normalize_type(name: str) -> str:
+    parts = name.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else name
+
+
+def _mcap_profile(path: Path) -> str:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        if header.profile:
+            return header.profile
+        summary = reader.get_summary()
+        if summary is not None:
+            for schema in summary.schemas.values():
+                return "ros1" if schema.encoding == "ros1msg" else "ros2"
+    return ""
+
+
+def recording_paths(path: Path) -> list[Path]:
+    """The recordings a command-line path names: itself, or each ``.bag`` in a plain folder."""
+    if path.is_dir() and not (path / "metadata.yaml").exists() and not _storage_files(path):
+        bags = sorted(path.glob("*.bag"))
+        if bags:
+            return bags
+    return [path]
+
+
+def _storage_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
+
+
+class Recording:
+    """An open recording: its topics, its messages in time order, and a tolerant deserializer."""
+
+    path: Path
+    serialization: Serialization
+    topics: dict[str, TopicInfo]
+
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        raise NotImplementedError
+
+    def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def _corrupt(self, exc: BaseException) -> IngestError:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return IngestError(f"{self.path}: unreadable or corrupt recording ({detail})")
+
+
+def _tolerant(store: Typestore, raw: bytes | memoryview, msgtype: str, serialization: Serialization) -> Any:
+    """Deserialize, ignoring bytes a writer appended after the defined fields."""
+    if serialization == "ros1":
+        msgdef = store.get_msgdef(msgtype)
+        message, _ = msgdef.deserialize_ros1(raw, 0, msgdef.cls, store)
+        return message
+    return store.deserialize_cdr(raw, msgtype)
+
+
+class _RosbagsRecording(Recording):
+    def __init__(self, path: Path, parts: list[Path]) -> None:
+        self.path = path
+        self._readers: list[AnyReader] = []
+        try:
+            for part in parts:
+                reader = AnyReader([part], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+                reader.open()
+                self._readers.append(reader)
+        except Exception as exc:  # rosbags, sqlite3, lz4, zstd and struct all raise their own types
+            self.close()
+            raise self._corrupt(exc) from None
+        self.serialization = "cdr" if self._readers[0].is2 else "ros1"
+        counts: dict[str, TopicInfo] = {}
+        for reader in self._readers:
+            for c in reader.connections:
+                old = counts.get(c.topic)
+                counts[c.topic] = TopicInfo(c.topic, c.msgtype, c.msgcount + (old.count if old else 0))
+        self.topics = counts
+
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        wanted = set(topics)
+        try:
+            for reader in self._readers:
+                conns = [c for c in reader.connections if c.topic in wanted]
+                if not conns:
+                    continue
+                for conn, t, raw in reader.messages(connections=conns):
+                    yield conn.topic, t, raw
+        except IngestError:
+            raise
+        except Exception as exc:  # a corrupt chunk surfaces as whatever its decoder raises
+            raise self._corrupt(exc) from None
+
+    def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
+        try:
+            return _tolerant(self._readers[0].typestore, raw, msgtype, self.serialization)
+        except Exception as exc:
+            raise IngestError(f"{self.path}: cannot deserialize a {msgtype} message ({exc})") from None
+
+    def close(self) -> None:
+        for reader in self._readers:
+            with contextlib.suppress(Exception):  # closing a half-opened reader must not hide the first error
+                reader.close()
+        self._readers = []
+
+
+class _McapRos1Recording(Recording):
+    def __init__(self, path: Path) -> None:
+        from mcap.reader import make_reader
+
+        self.path = path
+        self.serialization = "ros1"
+        self._file: BinaryIO = open(path, "rb")  # noqa: SIM115 (open for the recording's lifetime)
+        try:
+            self._reader = make_reader(self._file)
+            summary = self._reader.get_summary()
+            if summary is None:
+                raise ValueError("no summary section (the file may be truncated)")
+            store = get_typestore(Stores.ROS1_NOETIC)
+            types: dict[int, str] = {}
+            for sid, schema in summary.schemas.items():
+                name = _normalize_type(schema.name)
+                types[sid] = name
+                if schema.encoding == "ros1msg" and schema.data:
+                    store.register(get_types_from_msg(schema.data.decode(), name))
+            counts = summary.statistics.channel_message_counts if summary.statistics else {}
+            self.topics = {
+                ch.topic: TopicInfo(ch.topic, types.get(ch.schema_id, ""), int(counts.get(cid, 0)))
+                for cid, ch in summary.channels.items()
+            }
+        except Exception as exc:  # mcap raises its own record errors, struct and zstd errors
+            self._file.close()
+            raise self._corrupt(exc) from None
+        self._store = store
+
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        try:
+            for _, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
+                yield channel.topic, message.log_time, message.data
+        except Exception as exc:  # as above
+            raise self._corrupt(exc) from None
+
+    def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
+        try:
+            return _tolerant(self._store, raw, msgtype, "ros1")
+        except Exception as exc:
+            raise IngestError(f"{self.path}: cannot deserialize a {msgtype} message ({exc})") from None
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def open_recording(path: str | Path) -> Recording:
+    """Open a ROS1 bag, ROS2 bag (folder or storage file) or ROS1/ROS2-profile MCAP file."""
+    p = Path(path)
+    if not p.exists():
+        raise IngestError(f"{p}: no such file or folder")
+    if p.is_dir():
+        if (p / "metadata.yaml").exists():
+            return _RosbagsRecording(p, [p])
+        parts = _storage_files(p)
+        if not parts:
+            raise IngestError(f"{p}: folder holds no metadata.yaml, .db3, .mcap or .bag recording")
+        if all(x.suffix == ".mcap" for x in parts) and _safe_profile(p, parts[0]) == "ros1":
+            if len(parts) > 1:
+                raise IngestError(f"{p}: several ROS1-profile .mcap files; give them one by one")
+            return _McapRos1Recording(parts[0])
+        return _RosbagsRecording(p, parts)
+    if p.suffix == ".bag":
+        return _RosbagsRecording(p, [p])
+    if p.suffix == ".mcap":
+        if _safe_profile(p, p) == "ros1":
+            return _McapRos1Recording(p)
+        return _RosbagsRecording(p, [p])
+    if p.suffix == ".db3":
+        return _RosbagsRecording(p, [p])
+    raise IngestError(f"{p}: not a ROS recording (expected .bag, .db3, .mcap or a ROS2 bag folder)")
+
+
+def _safe_profile(where: Path, path: Path) -> str:
+    try:
+        return _mcap_profile(path)
+    except Exception as exc:  # any mcap/struct error: the file is not a readable MCAP
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise IngestError(f"{where}: unreadable or corrupt recording ({detail})") from None

@@ -1,0 +1,327 @@
+"""Deciding which instances are thin, and proposing thin structures on unlabeled frames.
+
+`label_auto` sets ``objects/thin`` from each instance's cross-section: simulated objects keep
+the true cross-section their simulator wrote into ``width_m``; every other source (NYU, real
+recordings) gets ``width_m`` measured from the mask and depth (`measure_width_m`). Pixels
+without depth or beyond the sensor range count for nothing: the paper does not label objects
+beyond range, and the store already clears instance ids where depth is invalid.
+
+`propose` looks for thin structures in real frames that have no ground-truth labels, from
+depth alone: depth-continuous regions (connected components of pixels not on the far side of
+a depth jump), at least `min_pixels` large and narrower than the threshold. They are written
+as instances whose objects row has label ``proposed`` and ``thin`` false, so nothing that
+reads ``thin`` mistakes them for ground truth; the loss weights use them only when asked
+(`shard_weights(..., include_proposals=True)`). Running it again replaces earlier proposals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from depthkit.label.errors import LabelError
+from depthkit.label.rewrite import rewrite_labels
+from depthkit.label.weights import PROPOSED_LABEL, is_proposal
+from depthkit.label.width import in_range, measure_width_m
+from depthkit.store.store import Shard, Store
+
+__all__ = ["DEFAULT_MAX_WIDTH_M", "TRUE_WIDTH_KINDS", "LabelReport", "label_auto", "propose", "thin_candidates"]
+
+DEFAULT_MAX_WIDTH_M = 0.05
+TRUE_WIDTH_KINDS = ("sim",)  # sources whose objects/width_m is the true cross-section
+REAL_KINDS = ("realsense", "ros")  # sources with unlabeled frames worth proposing on
+
+
+@dataclass
+class LabelReport:
+    """What a labeling pass did, per shard id."""
+
+    shards: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    def total(self, key: str) -> int:
+        return sum(s.get(key, 0) for s in self.shards.values())
+
+
+def _check_threshold(max_width_m: float) -> None:
+    if not np.isfinite(max_width_m) or max_width_m <= 0:
+        raise LabelError(f"--max-width-m must be a positive number of metres, got {max_width_m}")
+
+
+def _shard_ids(store: Store, shard_id: str | None) -> list[str]:
+    if shard_id is None:
+        return store.shard_ids()
+    store.shard(shard_id)  # raises StoreError naming the shard if absent
+    return [shard_id]
+
+
+def _frame_counts(inst: np.ndarray) -> np.ndarray:
+    """(n, max_id + 1) pixel counts per frame and id."""
+    n = inst.shape[0]
+    n_ids = int(inst.max(initial=0)) + 1
+    keys = inst.reshape(n, -1).astype(np.int64) + (np.arange(n, dtype=np.int64) * n_ids)[:, None]
+    return np.bincount(keys.ravel(), minlength=n * n_ids).reshape(n, n_ids)
+
+
+def _measure_rows(shard: Shard, obj: dict[str, np.ndarray], max_depth_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels, width_m) of every objects row, measured from the shard's frames."""
+    n_rows = len(obj["frame"])
+    pixels = np.zeros(n_rows, np.int32)
+    width = np.full(n_rows, np.nan, np.float32)
+    measure = shard.kind not in TRUE_WIDTH_KINDS
+    fx = shard.intrinsics.fx
+    frame_of = obj["frame"].astype(np.int64)
+    ids_of = obj["instance"].astype(np.int64)
+    per = 64
+    for block in range(shard.n_blocks):
+        lo, hi = block * per, min((block + 1) * per, shard.n_frames)
+        rows = np.nonzero((frame_of >= lo) & (frame_of < hi))[0]
+        if not rows.size:
+            continue
+        inst = shard.read_block(["instances"], block)["instances"]
+        counts = _frame_counts(inst)
+        inside = ids_of[rows] < counts.shape[1]
+        pixels[rows[inside]] = counts[frame_of[rows[inside]] - lo, ids_of[rows[inside]]]
+        if not measure:
+            continue
+        unit = np.float32(shard.store.meta.depth_unit_m)
+        depth = shard.read_block(["depth"], block)["depth"].astype(np.float32) * unit
+        for f in np.unique(frame_of[rows]):
+            boxes = ndimage.find_objects(inst[f - lo])
+            for r in rows[frame_of[rows] == f]:
+                k = int(ids_of[r])
+                if k == 0 or k > len(boxes) or boxes[k - 1] is None:
+                    continue
+                ys, xs = boxes[k - 1]
+                mask = inst[f - lo, ys, xs] == k
+                width[r] = measure_width_m(mask, depth[f - lo, ys, xs], fx, max_depth_m=max_depth_m)
+    return pixels, width
+
+
+def label_auto(
+    store: Store,
+    max_width_m: float = DEFAULT_MAX_WIDTH_M,
+    shard_id: str | None = None,
+    *,
+    on_shard: Callable[[str], None] | None = None,
+) -> LabelReport:
+    """Set ``thin`` (and ``pixels``, and ``width_m`` for measured sources) of existing objects.
+
+    An instance is thin when it has pixels within range and a cross-section of at most
+    `max_width_m`. Proposal rows are left as they are. Shards whose table does not change
+    are not rewritten.
+    """
+    _check_threshold(max_width_m)
+    store.require_writable()
+    report = LabelReport()
+    for sid in _shard_ids(store, shard_id):
+        shard = store.shard(sid)
+        obj = shard.objects()
+        proposal = is_proposal(obj["label"])
+        pixels, measured = _measure_rows(shard, obj, store.meta.max_depth_m)
+        width = obj["width_m"].astype(np.float32) if shard.kind in TRUE_WIDTH_KINDS else measured
+        with np.errstate(invalid="ignore"):
+            thin = (pixels > 0) & np.isfinite(width) & (width <= np.float32(max_width_m)) & ~proposal
+        new = dict(obj)
+        new["pixels"] = np.where(proposal, obj["pixels"], pixels).astype(np.int32)
+        new["width_m"] = np.where(proposal, obj["width_m"], width).astype(np.float32)
+        new["thin"] = np.where(proposal, obj["thin"].astype(bool), thin)
+        changed = any(
+            not np.array_equal(np.asarray(new[c]), np.asarray(obj[c]), equal_nan=c == "width_m")
+            for c in ("pixels", "width_m", "thin")
+        ) or bool(shard.attrs.get("labeled", False)) != bool(new["thin"].any())
+        if changed:
+            rewrite_labels(store, sid, objects=new)
+        report.shards[sid] = {"objects": len(obj["frame"]), "thin": int(new["thin"].sum()), "rewritten": int(changed)}
+        if on_shard is not None:
+            on_shard(sid)
+    return report
+
+
+def _far_side_of_jumps(depth: np.ndarray, ok: np.ndarray, jump_rel: float, jump_abs: float) -> np.ndarray:
+    """Pixels on the far side of a depth discontinuity with a 4-neighbour."""
+    edge = np.zeros(depth.shape, dtype=bool)
+    for axis in (0, 1):
+        first, second = np.arange(depth.shape[axis] - 1), np.arange(1, depth.shape[axis])
+        a, b = depth.take(first, axis=axis), depth.take(second, axis=axis)
+        both = ok.take(first, axis=axis) & ok.take(second, axis=axis)
+        limit = jump_abs + jump_rel * np.minimum(a, b)
+        b_far = both & (b - a > limit)
+        a_far = both & (a - b > limit)
+        if axis == 0:
+            edge[1:] |= b_far
+            edge[:-1] |= a_far
+        else:
+            edge[:, 1:] |= b_far
+            edge[:, :-1] |= a_far
+    return edge
+
+
+def _narrow_parts(region: np.ndarray, depth: np.ndarray, fx: float, max_width_m: float) -> np.ndarray:
+    """Pixels of `region` in a part narrower than `max_width_m` at their own depth.
+
+    A morphological opening with a disc as wide as the threshold (in pixels at a pixel's
+    depth) removes exactly the parts too narrow to hold the disc; one opening per disc size.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        size = np.where(region, np.ceil(max_width_m * fx / np.where(region, depth, 1.0)), 0)
+    size = np.clip(size, 0, _MAX_DISC).astype(np.int32)
+    narrow = np.zeros(region.shape, dtype=bool)
+    mask = region.astype(np.uint8)
+    for k in np.unique(size[size > 1]):
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(k), int(k)))
+        opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disc).astype(bool)
+        narrow |= (size == k) & ~opened
+    return narrow & region
+
+
+_MAX_DISC = 63  # pixels; wider thresholds (objects nearer than ~20 cm) are clipped
+
+
+def thin_candidates(
+    depth_m: np.ndarray,
+    fx: float,
+    *,
+    max_width_m: float = DEFAULT_MAX_WIDTH_M,
+    min_pixels: int = 40,
+    max_depth_m: float | None = None,
+    jump_rel: float = 0.08,
+    jump_abs: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Thin-structure candidates of one depth image: (labels (H, W) uint16 1..n, widths_m (n,)).
+
+    Depth-continuous regions are the pixels with depth within range that are not on the far
+    side of a depth jump larger than ``jump_abs + jump_rel * depth``. Their parts narrower
+    than `max_width_m` (a rod standing on a floor is a narrow part of the floor's region)
+    are grouped into 8-connected components; a component is a candidate when it has at
+    least `min_pixels` pixels and its measured cross-section is below `max_width_m`.
+    """
+    ok = in_range(depth_m, max_depth_m)
+    region = ok & ~_far_side_of_jumps(depth_m, ok, jump_rel, jump_abs)
+    narrow = _narrow_parts(region, depth_m, fx, max_width_m)
+    labels = np.zeros(depth_m.shape, np.uint16)
+    none = (labels, np.zeros(0, np.float32))
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(narrow.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    if n <= 1:
+        return none
+    index = np.arange(1, n)
+    big = index[stats[1:, cv2.CC_STAT_AREA] >= min_pixels]
+    if not big.size:
+        return none
+    # cross-sections of all big components from one distance transform of the 2x upsampled mask
+    h, w = depth_m.shape
+    up = cv2.resize(narrow.astype(np.uint8), (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST)
+    up = cv2.copyMakeBorder(up, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dist = cv2.distanceTransform(up, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    comp_up = cv2.resize(comp, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST)
+    width_px = np.asarray(ndimage.maximum(dist, comp_up, big), np.float64)
+    med = np.asarray(ndimage.median(depth_m, comp, big), np.float64)
+    width_m = width_px * med / float(fx)
+    keep = width_m < max_width_m
+    chosen = big[keep]
+    if not chosen.size:
+        return none
+    lut = np.zeros(n, np.uint16)
+    lut[chosen] = np.arange(1, chosen.size + 1, dtype=np.uint16)
+    return lut[comp], width_m[keep].astype(np.float32)
+
+
+def propose(
+    store: Store,
+    max_width_m: float = DEFAULT_MAX_WIDTH_M,
+    shard_id: str | None = None,
+    *,
+    min_pixels: int = 40,
+    on_shard: Callable[[str], None] | None = None,
+) -> LabelReport:
+    """Write thin-structure proposals into the real frames that have no ground-truth objects.
+
+    Only real recordings are searched (simulated and NYU frames come labeled). Earlier
+    proposals are replaced; ground-truth instances and rows are never touched. Frames are
+    read 64 at a time, and only the proposals' pixels are kept in memory.
+    """
+    _check_threshold(max_width_m)
+    if min_pixels < 1:
+        raise LabelError(f"--min-pixels must be at least 1, got {min_pixels}")
+    store.require_writable()
+    report = LabelReport()
+    for sid in _shard_ids(store, shard_id):
+        shard = store.shard(sid)
+        if shard.kind not in REAL_KINDS:
+            continue
+        found = _find_proposals(shard, max_width_m, min_pixels)
+        obj = shard.objects()
+        proposal = is_proposal(obj["label"])
+        if found or proposal.any():
+            _write_proposals(store, shard, obj, proposal, found)
+        n_unlabeled = shard.n_frames - int(np.unique(obj["frame"][~proposal]).size)
+        report.shards[sid] = {"frames": n_unlabeled, "proposals": sum(len(w) for _, _, w in found.values())}
+        if on_shard is not None:
+            on_shard(sid)
+    return report
+
+
+# frame -> (flat pixel indices, candidate number 1..n at each, widths_m of the n candidates)
+_Found = dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _find_proposals(shard: Shard, max_width_m: float, min_pixels: int) -> _Found:
+    obj = shard.objects()
+    truth = ~is_proposal(obj["label"])
+    labeled = np.zeros(shard.n_frames, bool)
+    labeled[obj["frame"][truth].astype(np.int64)] = True
+    max_depth = shard.store.meta.max_depth_m
+    found: _Found = {}
+    per = 64
+    for block in range(shard.n_blocks):
+        lo, hi = block * per, min((block + 1) * per, shard.n_frames)
+        if labeled[lo:hi].all():
+            continue
+        unit = np.float32(shard.store.meta.depth_unit_m)
+        depth = shard.read_block(["depth"], block)["depth"].astype(np.float32) * unit
+        for j in np.nonzero(~labeled[lo:hi])[0]:
+            cand, widths = thin_candidates(depth[j], shard.intrinsics.fx, max_width_m=max_width_m,
+                                           min_pixels=min_pixels, max_depth_m=max_depth)
+            if widths.size:
+                where = np.flatnonzero(cand)
+                found[lo + int(j)] = (where, cand.reshape(-1)[where], widths)
+    return found
+
+
+def _write_proposals(store: Store, shard: Shard, obj: dict[str, np.ndarray], proposal: np.ndarray,
+                     found: _Found) -> None:
+    rows: dict[str, list[object]] = {c: list(np.asarray(v)[~proposal]) for c, v in obj.items()}
+    old_frame = obj["frame"][proposal].astype(np.int64)
+    old_ids = obj["instance"][proposal]
+    per = 64
+
+    def relabel(block: int, inst: np.ndarray) -> np.ndarray:
+        inst = inst.copy()
+        lo = block * per
+        for f, k in zip(old_frame, old_ids, strict=True):  # clear earlier proposals
+            if lo <= f < lo + len(inst):
+                inst[f - lo][inst[f - lo] == k] = 0
+        for j in range(len(inst)):
+            if lo + j not in found:
+                continue
+            where, number, widths = found[lo + j]
+            frame = inst[j].reshape(-1)
+            base = int(frame.max(initial=0))
+            if base + widths.size > np.iinfo(np.uint16).max:
+                raise LabelError(f"{store.path}/shards/{shard.id}: frame {lo + j} has no instance ids left")
+            free = frame[where] == 0
+            frame[where[free]] = number[free] + base
+            counts = np.bincount(number[free], minlength=widths.size + 1)
+            for n in np.nonzero(counts[1:])[0] + 1:
+                rows["frame"].append(lo + j)
+                rows["instance"].append(base + int(n))
+                rows["pixels"].append(int(counts[n]))
+                rows["width_m"].append(float(widths[n - 1]))
+                rows["thin"].append(False)
+                rows["label"].append(PROPOSED_LABEL)
+        return inst
+
+    rewrite_labels(store, shard.id, objects=lambda: rows, instances=relabel)

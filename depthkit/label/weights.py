@@ -1,0 +1,218 @@
+"""The seVAE's per-pixel loss weights for thin obstacles.
+
+For one image and each instance k that is thin with pixel count p_k > p_min, every pixel of
+k weighs ν = max(W_const / p_k, ν_min); every other pixel (background, non-thin instances,
+thin instances of at most p_min pixels) weighs 1. Defaults are the paper's values:
+W_const = 6000, ν_min = 15, p_min = 40, with pixel counts at store resolution.
+
+depthkit follows the paper: counts are taken per image and per instance. The authors' public
+training code instead pools pixel counts over the whole batch and keys them on semantic label
+ids, so its weights depend on batch composition; depthkit's do not.
+
+`thin_weights` is the one implementation, used by loaders, exports and previews alike. It is
+vectorised within each image with no Python loop over instances: pixels are grouped into
+runs of equal ids in raster order, and one ``bincount`` over the thin runs counts every thin
+instance at once. Images of a batch are done one after another, so that each one's working
+set stays in cache; that is faster than one pass over a whole batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from depthkit.label.errors import LabelError
+
+if TYPE_CHECKING:
+    from depthkit.store.store import Shard
+
+__all__ = [
+    "PROPOSED_LABEL",
+    "WeightConfig",
+    "is_proposal",
+    "shard_thin_ids",
+    "shard_weights",
+    "thin_id_lists",
+    "thin_lookup",
+    "thin_weights",
+]
+
+PROPOSED_LABEL = "proposed"  # objects/label of machine proposals; never ground truth
+
+
+def is_proposal(labels: np.ndarray) -> np.ndarray:
+    """Which rows of an objects ``label`` column (any string dtype) are machine proposals."""
+    return np.asarray([str(v) == PROPOSED_LABEL for v in labels.tolist()], dtype=bool).reshape(len(labels))
+
+
+ThinSpec = np.ndarray | Sequence[Iterable[int]] | Iterable[int]
+
+
+@dataclass(frozen=True)
+class WeightConfig:
+    """Parameters of the weighting (the paper's values by default)."""
+
+    w_const: float = 6000.0
+    nu_min: float = 15.0
+    p_min: int = 40
+
+    def __post_init__(self) -> None:
+        if self.w_const <= 0 or self.nu_min <= 0 or self.p_min < 0:
+            raise LabelError(
+                f"weight parameters must be positive (w_const={self.w_const}, nu_min={self.nu_min}, "
+                f"p_min={self.p_min})"
+            )
+
+
+def thin_id_lists(thin: ThinSpec, n_frames: int, n_ids: int, *, batched: bool) -> list[np.ndarray]:
+    """Per frame, the sorted thin instance ids (int64) that can occur, i.e. 0 < id < `n_ids`.
+
+    `thin` is a boolean lookup indexed by id (1-D, shared by all frames, or 2-D, one row per
+    frame), a sequence of thin-id collections (one per frame), or, for a single image, one
+    collection of ids. Id 0 (no instance) is never thin.
+    """
+    if isinstance(thin, np.ndarray) and thin.dtype == np.bool_:
+        if thin.ndim == 1:
+            shared = np.nonzero(thin[:n_ids])[0]
+            rows = [shared] * n_frames
+        elif thin.ndim == 2:
+            if thin.shape[0] != n_frames:
+                raise LabelError(f"thin lookup has {thin.shape[0]} rows for {n_frames} frames")
+            rows = [np.nonzero(row[:n_ids])[0] for row in thin]
+        else:
+            raise LabelError(f"thin lookup must be 1-D or 2-D, got shape {thin.shape}")
+    else:
+        single = np.asarray(thin).ravel() if isinstance(thin, np.ndarray) else thin
+        per_frame = list(thin) if batched else [single]
+        if len(per_frame) != n_frames:
+            raise LabelError(f"{len(per_frame)} thin-id lists for {n_frames} frames")
+        rows = [np.unique(np.asarray(f if isinstance(f, np.ndarray) else list(f), dtype=np.int64))
+                for f in per_frame]
+        for r in rows:
+            if r.size and r[0] < 0:
+                raise LabelError(f"thin instance ids must be non-negative, got {int(r[0])}")
+    return [r[(r > 0) & (r < n_ids)].astype(np.int64) for r in rows]
+
+
+def thin_lookup(thin: ThinSpec, n_frames: int, n_ids: int, *, batched: bool) -> np.ndarray:
+    """The (n_frames, n_ids) boolean table of `thin_id_lists`: is id i of frame b thin."""
+    table = np.zeros((n_frames, n_ids), dtype=bool)
+    for b, ids in enumerate(thin_id_lists(thin, n_frames, n_ids, batched=batched)):
+        table[b, ids] = True
+    return table
+
+
+def thin_weights(
+    instances: np.ndarray,
+    thin: ThinSpec,
+    *,
+    w_const: float = 6000.0,
+    nu_min: float = 15.0,
+    p_min: int = 40,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """Per-pixel loss weights ν (float32, shape of `instances`) for (H, W) or (B, H, W) ids.
+
+    `thin` says which instance ids are thin obstacles: see `thin_id_lists`. Counts are per
+    image and per instance, as in the paper (not batch-pooled as in the authors' code).
+    `out`, a C-contiguous float32 array of the same shape, is filled and returned instead of
+    a new array (loaders reuse one per batch).
+    """
+    inst = np.asarray(instances)
+    if inst.ndim not in (2, 3):
+        raise LabelError(f"instances must be (H, W) or (B, H, W), got shape {inst.shape}")
+    if inst.dtype.kind not in "ui":
+        raise LabelError(f"instances must hold integer ids, got {inst.dtype}")
+    batched = inst.ndim == 3
+    batch = np.ascontiguousarray(inst if batched else inst[None])
+    n_frames = batch.shape[0]
+    if out is None:
+        out = np.empty(inst.shape, dtype=np.float32)
+    elif out.shape != inst.shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise LabelError(f"out must be a C-contiguous float32 array of shape {inst.shape}")
+    out = out if batched else out[None]
+    if batch.size == 0:
+        return out if batched else out[0]
+    n_ids = int(batch.max()) + 1
+    if (batch.dtype.kind == "i" and int(batch.min()) < 0) or n_ids > _MAX_IDS:
+        raise LabelError(f"instance ids must lie in 0..{_MAX_IDS - 1}")
+    lists = thin_id_lists(thin, n_frames, n_ids, batched=batched)
+    slots = np.zeros(n_ids, dtype=np.int32)
+    for b in range(n_frames):
+        _frame_weights(batch[b].reshape(-1), lists[b], slots, out[b].reshape(-1), w_const, nu_min, p_min)
+    return out if batched else out[0]
+
+
+_MAX_IDS = 1 << 16  # instance maps are uint16
+
+
+def _frame_weights(flat: np.ndarray, thin_ids: np.ndarray, slots: np.ndarray, out: np.ndarray,
+                   w_const: float, nu_min: float, p_min: int) -> None:
+    """ν of one image into `out`, working on runs of equal ids in raster order.
+
+    Instance maps are piecewise constant, so an image has a few thousand runs for its
+    hundred thousand pixels. Per pixel there are two vectorised passes (finding where the id
+    changes, and writing ones); counting and the thin weights' fill touch only runs and
+    thin pixels. `slots` is a zeroed id -> slot table, left zeroed.
+    """
+    out.fill(1.0)
+    if not thin_ids.size:
+        return
+    starts = np.concatenate((np.zeros(1, np.intp), (flat[1:] != flat[:-1]).nonzero()[0] + 1))
+    lengths = np.diff(starts, append=flat.size)
+    slots[thin_ids] = np.arange(1, thin_ids.size + 1, dtype=np.int32)
+    run_slot = slots[flat[starts]]
+    slots[thin_ids] = 0
+    thin_runs = run_slot.nonzero()[0]
+    if not thin_runs.size:
+        return
+    run_slot = run_slot[thin_runs]
+    counts = np.bincount(run_slot, weights=lengths[thin_runs], minlength=thin_ids.size + 1)
+    heavy = counts > p_min
+    nu = np.ones(counts.shape, dtype=np.float32)
+    nu[heavy] = np.maximum(np.float32(w_const) / counts[heavy].astype(np.float32), np.float32(nu_min))
+    run_nu = nu[run_slot]
+    fill = run_nu != 1
+    if not fill.any():
+        return
+    s, n = starts[thin_runs][fill], lengths[thin_runs][fill]
+    first = np.cumsum(n) - n  # where each run's pixels begin among the filled pixels
+    index = np.repeat(s - first, n) + np.arange(int(n.sum()), dtype=np.intp)
+    out[index] = np.repeat(run_nu[fill], n)
+
+
+def shard_weights(
+    shard: Shard,
+    start: int = 0,
+    stop: int | None = None,
+    *,
+    include_proposals: bool = False,
+    config: WeightConfig | None = None,
+) -> np.ndarray:
+    """ν for frames [start, stop) of a shard, thin ids taken from its objects table.
+
+    Ground-truth thin instances (``thin`` true) always count; machine proposals (label
+    ``proposed``) count only with `include_proposals`.
+    """
+    cfg = config or WeightConfig()
+    stop = shard.n_frames if stop is None else stop
+    inst = shard.read(["instances"], start, stop)["instances"]
+    thin_ids = shard_thin_ids(shard, start, stop, include_proposals=include_proposals)
+    return thin_weights(inst, thin_ids, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
+
+
+def shard_thin_ids(shard: Shard, start: int, stop: int, *, include_proposals: bool = False) -> list[np.ndarray]:
+    """Thin instance ids of frames [start, stop) of a shard, from its objects table."""
+    obj = shard.objects()
+    frame = obj["frame"].astype(np.int64)
+    is_thin = obj["thin"].astype(bool)
+    if include_proposals:
+        is_thin = is_thin | is_proposal(obj["label"])
+    sel = (frame >= start) & (frame < stop) & is_thin
+    frame, ids = frame[sel] - start, obj["instance"][sel].astype(np.int64)
+    order = np.argsort(frame, kind="stable")
+    bounds = np.searchsorted(frame[order], np.arange(max(stop - start, 0) + 1))
+    return [ids[order][bounds[i] : bounds[i + 1]] for i in range(max(stop - start, 0))]

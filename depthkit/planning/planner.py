@@ -1,0 +1,118 @@
+"""From CPN scores under state uncertainty to the action to fly.
+
+One batched forward pass per decision scores every primitive of the library at every sigma
+point (256 x 13 = 3,328 sequences). Per sequence and sigma point the score is
+s = Σ_{t=1..T} e^(−0.04 t) ĉ_t; its UT mean μ and variance σ² give ĉ^uac = μ + kσ. The safe
+set holds the sequences within `threshold` of the lowest ĉ^uac; among them the one whose
+direction best matches the goal direction (yaw first, then elevation) is chosen, and its
+first action flown (receding horizon). When even the best sequence scores above
+`dead_end`, the robot stops and turns in place toward the goal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from depthkit.episodes.primitives import PrimitiveLibrary
+from depthkit.planning.unscented import default_covariance, sigma_points
+
+__all__ = ["Decision", "Planner", "PlannerConfig", "cpn_scorer", "select", "uac_scores"]
+
+# scorer(states (S, 6), sequences (N, T, 4)) -> collision probabilities (S, N, T)
+Scorer = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    speed: float = 1.0
+    horizon: int = 15
+    decay: float = 0.04
+    k: float = 0.05
+    threshold: float = 0.15
+    dead_end: float = 2.0
+    turn_in_place: float = np.radians(30.0)
+    sigma_v: float = 0.2
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+    library: PrimitiveLibrary = field(default_factory=PrimitiveLibrary)
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: np.ndarray  # (4,) the first action of the chosen sequence
+    index: int  # chosen primitive, -1 when turning in place
+    uac: np.ndarray  # (N,) ĉ^uac of every primitive
+    dead_end: bool
+
+
+def uac_scores(probs: np.ndarray, wm: np.ndarray, wc: np.ndarray, decay: float, k: float) -> np.ndarray:
+    """ĉ^uac (N,) from probabilities (S, N, T) at S sigma points with UT weights."""
+    t = np.arange(1, probs.shape[-1] + 1)
+    s = (probs * np.exp(-decay * t)).sum(axis=-1)  # (S, N)
+    mu = np.tensordot(wm, s, axes=1)
+    var = np.tensordot(wc, (s - mu) ** 2, axes=1)
+    return np.asarray(mu + k * np.sqrt(np.clip(var, 0.0, None)))
+
+
+def _angle(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def select(uac: np.ndarray, yaw: np.ndarray, elevation: np.ndarray, goal_yaw: float, goal_elevation: float,
+           threshold: float) -> int:
+    """Index of the safe sequence best aligned with the goal: yaw first, then elevation."""
+    safe = np.flatnonzero(uac <= uac.min() + threshold)
+    dyaw = np.abs(_angle(yaw[safe] - goal_yaw)).round(6)
+    delev = np.abs(elevation[safe] - goal_elevation)
+    return int(safe[np.lexsort((delev, dyaw))[0]])
+
+
+class Planner:
+    """Chooses actions from a scorer: the CPN (`cpn_scorer`) or any function of that shape."""
+
+    def __init__(self, scorer: Scorer, config: PlannerConfig | None = None) -> None:
+        self.scorer = scorer
+        self.config = config or PlannerConfig()
+
+    def decide(self, state: np.ndarray, goal_direction: np.ndarray, yaw: float,
+               covariance: np.ndarray | None = None) -> Decision:
+        """`state` is the partial state s_t; `goal_direction` a world-frame vector; `yaw` the heading."""
+        c = self.config
+        cov = default_covariance(c.sigma_v) if covariance is None else covariance
+        sp = sigma_points(state, cov, c.alpha, c.beta, c.kappa)
+        pitch = float(state[5])
+        seqs = c.library.sequences(c.speed, c.horizon, pitch)
+        probs = self.scorer(sp.points.astype(np.float32), seqs)
+        uac = uac_scores(probs, sp.wm, sp.wc, c.decay, c.k)
+        g = np.asarray(goal_direction, np.float64)
+        goal_yaw = float(_angle(np.arctan2(g[1], g[0]) - yaw))
+        goal_elev = float(np.arctan2(g[2], np.hypot(g[0], g[1])))
+        if uac.min() > c.dead_end:
+            turn = c.turn_in_place if goal_yaw >= 0 else -c.turn_in_place
+            return Decision(np.array([0.0, 0.0, 0.0, turn], np.float32), -1, uac, True)
+        prim_yaw, prim_elev = c.library.angles(pitch)
+        idx = select(uac, prim_yaw, prim_elev + pitch, goal_yaw, goal_elev, c.threshold)
+        return Decision(seqs[idx, 0].copy(), idx, uac, False)
+
+
+def cpn_scorer(model: torch.nn.Module, latent: torch.Tensor) -> Scorer:
+    """A scorer running the CPN once for all sigma points x sequences (one batched pass)."""
+
+    @torch.no_grad()
+    def score(states: np.ndarray, seqs: np.ndarray) -> np.ndarray:
+        n_s, n_q = len(states), len(seqs)
+        s = torch.from_numpy(states).float()
+        h0, c0 = model.initial_state(latent.reshape(1, -1).expand(n_s, -1), s)  # type: ignore[operator]
+        a = torch.from_numpy(seqs).float()
+        h = h0[:, None].expand(n_s, n_q, -1).reshape(n_s * n_q, -1)
+        c = c0[:, None].expand(n_s, n_q, -1).reshape(n_s * n_q, -1)
+        acts = a[None].expand(n_s, -1, -1, -1).reshape(n_s * n_q, *a.shape[1:])
+        logits = model.rollout(h.contiguous(), c.contiguous(), acts)  # type: ignore[operator]
+        return torch.sigmoid(logits).reshape(n_s, n_q, -1).numpy()
+
+    return score

@@ -1,0 +1,102 @@
+"""A world as a collision model: exact signed distance to the union of its primitives.
+
+Primitives of one kind are stacked into arrays so that distances to all of them come from
+a few vectorised numpy expressions; points are processed in chunks to bound memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from depthkit.sim.shapes import Box, Convex, Cylinder, HalfSpace, Shape, Sphere
+
+__all__ = ["CollisionModel"]
+
+
+class CollisionModel:
+    """Signed distance (metres, negative inside) and the nearest instance, for many points."""
+
+    def __init__(self, shapes: Sequence[Shape], instances: Sequence[int], chunk: int = 512) -> None:
+        self.chunk = chunk
+        groups: dict[str, list[int]] = {}
+        for i, s in enumerate(shapes):
+            groups.setdefault(s.kind, []).append(i)
+        inst = np.asarray(instances, dtype=np.int64)
+        boxes = [shapes[i] for i in groups.get("box", []) if isinstance(shapes[i], Box)]
+        self._box_c = np.array([b.center for b in boxes], dtype=np.float64).reshape(-1, 3)
+        self._box_r = np.array([b.rotation for b in boxes], dtype=np.float64).reshape(-1, 3, 3)
+        self._box_h = np.array([b.half for b in boxes], dtype=np.float64).reshape(-1, 3)
+        self._box_i = inst[groups.get("box", [])]
+        cyls = [shapes[i] for i in groups.get("cylinder", []) if isinstance(shapes[i], Cylinder)]
+        a = np.array([c.a for c in cyls], dtype=np.float64).reshape(-1, 3)
+        b = np.array([c.b for c in cyls], dtype=np.float64).reshape(-1, 3)
+        self._cyl_a = a
+        self._cyl_len = np.linalg.norm(b - a, axis=1)
+        self._cyl_axis = (b - a) / np.maximum(self._cyl_len, 1e-12)[:, None]
+        self._cyl_r = np.array([c.radius for c in cyls], dtype=np.float64)
+        self._cyl_i = inst[groups.get("cylinder", [])]
+        sph = [shapes[i] for i in groups.get("sphere", []) if isinstance(shapes[i], Sphere)]
+        self._sph_c = np.array([s.center for s in sph], dtype=np.float64).reshape(-1, 3)
+        self._sph_r = np.array([s.radius for s in sph], dtype=np.float64)
+        self._sph_i = inst[groups.get("sphere", [])]
+        hs = [shapes[i] for i in groups.get("halfspace", []) if isinstance(shapes[i], HalfSpace)]
+        self._hs_n = np.array([h.normal for h in hs], dtype=np.float64).reshape(-1, 3)
+        self._hs_d = np.array([h.offset for h in hs], dtype=np.float64)
+        self._hs_i = inst[groups.get("halfspace", [])]
+        self._convex = [(shapes[i], int(inst[i])) for i in groups.get("convex", []) if isinstance(shapes[i], Convex)]
+        self._convex_spheres = [c.bounding_sphere() for c, _ in self._convex]
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        return self.query(points)[0]
+
+    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(signed distance (n,), nearest instance id (n,), 0 where the world is empty)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        dist = np.full(len(p), np.inf)
+        ids = np.zeros(len(p), dtype=np.int64)
+        for s in range(0, len(p), self.chunk):
+            d, i = self._query_chunk(p[s : s + self.chunk])
+            dist[s : s + len(d)], ids[s : s + len(d)] = d, i
+        return dist, ids
+
+    def _query_chunk(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        best = np.full(len(p), np.inf)
+        ids = np.zeros(len(p), dtype=np.int64)
+
+        def take(d: np.ndarray, inst: np.ndarray) -> None:
+            if d.shape[1] == 0:
+                return
+            j = np.argmin(d, axis=1)
+            dj = d[np.arange(len(p)), j]
+            better = dj < best
+            best[better] = dj[better]
+            ids[better] = inst[j[better]]
+
+        if len(self._box_c):
+            local = np.einsum("pbi,bij->pbj", p[:, None, :] - self._box_c[None], self._box_r)
+            q = np.abs(local) - self._box_h[None]
+            d = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)
+            take(d, self._box_i)
+        if len(self._cyl_a):
+            pa = p[:, None, :] - self._cyl_a[None]
+            along = np.einsum("pci,ci->pc", pa, self._cyl_axis)
+            radial = np.linalg.norm(pa - along[..., None] * self._cyl_axis[None], axis=-1) - self._cyl_r
+            half = 0.5 * self._cyl_len
+            axial = np.abs(along - half) - half
+            d = np.hypot(np.maximum(radial, 0.0), np.maximum(axial, 0.0)) + np.minimum(np.maximum(radial, axial), 0.0)
+            take(d, self._cyl_i)
+        if len(self._sph_c):
+            d = np.linalg.norm(p[:, None, :] - self._sph_c[None], axis=-1) - self._sph_r
+            take(d, self._sph_i)
+        if len(self._hs_n):
+            take(p @ self._hs_n.T - self._hs_d, self._hs_i)
+        for (shape, inst), (c, r) in zip(self._convex, self._convex_spheres, strict=True):
+            near = np.flatnonzero(np.linalg.norm(p - c, axis=1) - r < best)
+            if near.size:
+                d = shape.signed_distance(p[near])
+                better = d < best[near]
+                best[near[better]] = d[better]
+                ids[near[better]] = inst
+        return best, ids

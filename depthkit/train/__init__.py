@@ -1,0 +1,7 @@
+"""Training loops for depthkit's models."""
+
+from depthkit.train.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.train.sevae import SeVAEConfig, TrainingError, TrainResult, load_model, train_sevae
+
+__all__ = ["SeVAEConfig", "TrainResult", "TrainingError", "load_checkpoint", "load_model", "save_checkpoint",
+           "train_sevae"]

@@ -1,0 +1,218 @@
+"""Training the CPN on d' = (μ_t, s_t, a_{t:t+T}, c_{t+1:t+T}): one readable loop.
+
+Latents of the episode frames (and of their mirrored images, for flipped datapoints) come
+from the frozen seVAE encoder, computed once and kept in the store. Datapoints are split
+into train and validation by episode, so no episode is on both sides. The run directory
+holds ``config.json``, ``metrics.csv``, ``loss.png``, ``val_steps.png`` (per horizon step:
+BCE, precision, recall, F1 at 0.5, ROC-AUC), ``last.pt`` and ``best.pt``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from depthkit.episodes.build import load_datapoints
+from depthkit.episodes.latents import LATENT_ARRAYS, ensure_episode_latents
+from depthkit.models.cpn import CPN, CPNConfig, cpn_loss
+from depthkit.progress import make_progress
+from depthkit.store import format as fmt
+from depthkit.store import open_store
+from depthkit.store.schema import validate
+from depthkit.train.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.train.plot import save_line_chart
+from depthkit.train.sevae import TrainingError
+
+__all__ = ["CPNTrainConfig", "train_cpn", "step_metrics", "roc_auc", "load_cpn", "latent_datapoints"]
+
+
+@dataclass(frozen=True)
+class CPNTrainConfig:
+    store: str
+    datapoints: str
+    vae: str
+    out: str
+    epochs: int = 30
+    batch: int = 64
+    lr: float = 5e-5
+    val: float = 0.2
+    seed: int = 0
+    resume: bool = False
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any]) -> CPNTrainConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in obj.items() if k in names})
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney, ties counted half); NaN with one class only."""
+    labels = labels.astype(bool)
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    if n_pos == 0 or n_neg == 0:
+        return math.nan
+    order = np.argsort(scores, kind="mergesort")
+    ranks = np.empty(len(scores))
+    sorted_scores = scores[order]
+    # average ranks over ties
+    _, first, counts = np.unique(sorted_scores, return_index=True, return_counts=True)
+    avg = first + (counts + 1) / 2.0
+    ranks[order] = np.repeat(avg, counts)
+    return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def step_metrics(probs: np.ndarray, labels: np.ndarray) -> dict[str, list[float]]:
+    """Per horizon step: BCE, precision, recall, F1 at 0.5, ROC-AUC."""
+    eps = 1e-7
+    p = np.clip(probs, eps, 1 - eps)
+    out: dict[str, list[float]] = {"bce": [], "precision": [], "recall": [], "f1": [], "auc": []}
+    for j in range(labels.shape[1]):
+        y, q = labels[:, j] > 0.5, p[:, j]
+        out["bce"].append(float(-(y * np.log(q) + (~y) * np.log(1 - q)).mean()))
+        pred = q >= 0.5
+        tp = float((pred & y).sum())
+        precision = tp / pred.sum() if pred.sum() else math.nan
+        recall = tp / y.sum() if y.sum() else math.nan
+        out["precision"].append(precision)
+        out["recall"].append(recall)
+        out["f1"].append(2 * precision * recall / (precision + recall) if precision + recall > 0 else math.nan)
+        out["auc"].append(roc_auc(q, y))
+    return out
+
+
+def latent_datapoints(store_path: str, datapoints: str, vae: str) -> dict[str, np.ndarray]:
+    """d' as arrays: latent (m, J), state, actions, labels, and the episode key of each row."""
+    store = open_store(store_path, "a")
+    ensure_episode_latents(store, vae)
+    dp, attrs = load_datapoints(store, datapoints)
+    shards = [store.shard(sid, fmt.EPISODES) for sid in attrs["shards"]]
+    lat = [{n: np.asarray(s.array(n)[:]) for n in LATENT_ARRAYS} for s in shards]
+    episodes = [np.asarray(s.array("episode")[:]) for s in shards]
+    latent = np.stack([lat[e][LATENT_ARRAYS[int(f)]][fr] for e, fr, f in zip(dp.episode, dp.frame, dp.flipped,
+                                                                             strict=True)])
+    key = np.array([e * 100_000 + episodes[e][fr] for e, fr in zip(dp.episode, dp.frame, strict=True)])
+    return {"latent": latent.astype(np.float32), "state": dp.state, "actions": dp.actions, "labels": dp.labels,
+            "episode_key": key}
+
+
+def _split(keys: np.ndarray, val: float, seed: int) -> np.ndarray:
+    """True for validation rows: whole episodes by a seeded hash."""
+    uniq = np.unique(keys)
+    is_val = {int(k): int(hashlib.sha256(f"{seed}:{k}".encode()).hexdigest()[:8], 16) / 16**8 < val for k in uniq}
+    if len(uniq) > 1 and not any(is_val.values()):
+        is_val[int(uniq[-1])] = True
+    if len(uniq) > 1 and all(is_val.values()):
+        is_val[int(uniq[0])] = False
+    return np.array([is_val[int(k)] for k in keys])
+
+
+def load_cpn(checkpoint: str | Path) -> tuple[CPN, dict[str, Any]]:
+    state = load_checkpoint(checkpoint, kind="cpn")
+    model = CPN(CPNConfig(**state["model_config"]))
+    model.load_state_dict(state["model"])
+    return model.eval(), state
+
+
+def _predict(model: CPN, data: dict[str, torch.Tensor], idx: np.ndarray, batch: int) -> np.ndarray:
+    model.eval()
+    out = []
+    with torch.no_grad():
+        for k in range(0, len(idx), 4096):
+            b = torch.from_numpy(idx[k : k + 4096])
+            out.append(torch.sigmoid(model(data["latent"][b], data["state"][b], data["actions"][b])).numpy())
+    model.train()
+    return np.concatenate(out) if out else np.zeros((0, data["labels"].shape[1]))
+
+
+def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) -> Path:
+    """Train per `config`; returns the run directory."""
+    say = say or (lambda _m: None)
+    run = Path(config.out)
+    validate(asdict(config), "cpn-config.schema.json", None, str(run / "config.json"))
+    arrays = latent_datapoints(config.store, config.datapoints, config.vae)
+    is_val = _split(arrays["episode_key"], config.val, config.seed)
+    train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    if len(train_idx) == 0:
+        raise TrainingError(f"{config.store}: datapoints {config.datapoints!r} leave nothing to train on")
+    data = {k: torch.from_numpy(np.ascontiguousarray(v)).float() for k, v in arrays.items() if k != "episode_key"}
+    torch.manual_seed(config.seed)
+    model = CPN(CPNConfig(latent=data["latent"].shape[1]))
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    metrics: list[dict[str, float]] = []
+    start_epoch = 0
+    last = run / "last.pt"
+    if config.resume and last.is_file():
+        state = load_checkpoint(last, kind="cpn")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        metrics = list(state["metrics"])
+        start_epoch = int(state["epoch"])
+        torch.set_rng_state(state["torch_rng"])
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "config.json").write_text(json.dumps(asdict(config), indent=2))
+    base_rate = float(data["labels"][torch.from_numpy(train_idx)].mean())
+    best = math.inf
+    with make_progress() as progress:
+        task = progress.add_task("train cpn", total=config.epochs, rate="")
+        progress.update(task, completed=start_epoch)
+        for epoch in range(start_epoch, config.epochs):
+            gen = torch.Generator().manual_seed(config.seed * 1000 + epoch)
+            order = train_idx[torch.randperm(len(train_idx), generator=gen).numpy()]
+            total = 0.0
+            for k in range(0, len(order), config.batch):
+                b = torch.from_numpy(order[k : k + config.batch])
+                loss = cpn_loss(model(data["latent"][b], data["state"][b], data["actions"][b]), data["labels"][b])
+                if not torch.isfinite(loss):
+                    raise TrainingError(f"{run}: loss became {float(loss)} at epoch {epoch + 1}; "
+                                        f"the last good checkpoint is {last}")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss) * len(b)
+            row: dict[str, float] = {"epoch": epoch + 1, "train_bce": total / len(order)}
+            if len(val_idx):
+                probs = _predict(model, data, val_idx, config.batch)
+                labels = arrays["labels"][val_idx]
+                per = step_metrics(probs, labels)
+                const = step_metrics(np.full_like(probs, base_rate), labels)["bce"]
+                row |= {"val_bce": float(np.mean(per["bce"])), "val_auc_min": float(np.nanmin(per["auc"]))
+                        if not all(math.isnan(a) for a in per["auc"]) else math.nan,
+                        "val_f1": float(np.nanmean(per["f1"])) if not all(math.isnan(f) for f in per["f1"]) else math.nan,
+                        "base_rate_bce": float(np.mean(const))}
+                save_line_chart(run / "val_steps.png", {k: per[k] for k in ("bce", "precision", "recall", "f1", "auc")},
+                                x=list(range(1, labels.shape[1] + 1)), xlabel="horizon step",
+                                title=f"validation per step, epoch {epoch + 1}")
+                (run / "val_steps.json").write_text(json.dumps(per))
+            metrics.append(row)
+            state = {"epoch": epoch + 1, "config": asdict(config), "model_config": model.config.to_dict(),
+                     "model": model.state_dict(), "optimizer": opt.state_dict(), "metrics": metrics,
+                     "torch_rng": torch.get_rng_state()}
+            save_checkpoint(last, state, kind="cpn")
+            score = row.get("val_bce", row["train_bce"])
+            if score < best:
+                best = score
+                save_checkpoint(run / "best.pt", state, kind="cpn")
+            _write_metrics(run, metrics)
+            progress.update(task, completed=epoch + 1, rate=f"bce {row.get('val_bce', row['train_bce']):.3f}")
+    say(f"run {run}: {len(metrics)} epochs; " + ", ".join(f"{k} {v:.4g}" for k, v in metrics[-1].items()
+                                                         if k != "epoch"))
+    return run
+
+
+def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:
+    keys = sorted({k for m in metrics for k in m}, key=lambda k: (k != "epoch", k))
+    with open(run / "metrics.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(metrics)
+    series = {k: [m.get(k, math.nan) for m in metrics] for k in ("train_bce", "val_bce", "base_rate_bce")}
+    save_line_chart(run / "loss.png", series, x=[m["epoch"] for m in metrics], title="CPN binary cross-entropy")

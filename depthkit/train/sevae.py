@@ -1,0 +1,371 @@
+"""Training the seVAE (or the vanilla VAE) from stored shards.
+
+One readable loop: build the loaders, the model and Adam, then per epoch train, evaluate on
+the split's val side, write metrics, pictures and a checkpoint. Rank 0 writes; under
+``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in DDP (gloo on CPU, NCCL on GPU) and
+each rank reads its own shard blocks.
+
+Run directory::
+
+    config.json          the resolved config (schemas/sevae-config.schema.json)
+    metrics.csv          one row per epoch
+    loss.png             train / val loss per epoch
+    recon_epochNNN.png   input / reconstruction / weights (thin obstacles outlined)
+    last.pt              model + optimizer + metrics after the last completed epoch
+
+Reproducibility: the torch RNG (flip augmentation with ``workers=0``, the reparameterisation
+noise) is reseeded from (seed, epoch, rank) at the start of every epoch and the sampler's
+order depends on (seed, epoch) only, so ``resume`` continues bit-for-bit with ``workers=0``.
+With ``workers > 0`` the loaders' persistent workers keep their own RNG across epochs, so the
+flip draws after a resume differ from those of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from depthkit.data.dataset import StoreDataset
+from depthkit.data.errors import DataError
+from depthkit.data.loader import make_loader
+from depthkit.errors import InputError
+from depthkit.models.sevae import SeVAE, parse_size, sevae_loss
+from depthkit.progress import make_progress
+from depthkit.store import open_store
+from depthkit.store.schema import validate
+from depthkit.train.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.train.data import prepare_batch
+from depthkit.train.plot import save_line_chart
+from depthkit.viz import colorize_depth, colorize_heat, grid, label_tile, outline, save_png
+
+__all__ = ["SeVAEConfig", "TrainResult", "TrainingError", "load_model", "montage", "train_sevae"]
+
+CONFIG_SCHEMA = "sevae-config.schema.json"
+LAST = "last.pt"
+METRIC_FIELDS = ["epoch", "train_loss", "train_recon", "train_kl", "val_loss", "val_recon", "val_kl",
+                 "frames_per_s", "seconds", "lr"]
+# Fields a resumed run may change; every other field must match the run's config.json.
+RESUMABLE = frozenset({"epochs", "workers", "lr", "resume"})
+
+
+class TrainingError(InputError):
+    """Training cannot go on (e.g. the loss became NaN); the last good checkpoint is kept."""
+
+
+@dataclass(frozen=True)
+class SeVAEConfig:
+    """Everything a run depends on; ``size=None`` means the store's frame size."""
+
+    store: str
+    out: str
+    split: str | None = "default"
+    epochs: int = 40
+    batch: int = 64
+    lr: float = 1e-4
+    beta: float = 1.0
+    vanilla: bool = False
+    size: str | None = None
+    seed: int = 0
+    workers: int = 2
+    resume: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any]) -> SeVAEConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in obj.items() if k in names})
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    run: Path
+    checkpoint: Path
+    epochs: int
+    metrics: list[dict[str, float]]
+
+
+# -- distributed -----------------------------------------------------------------------------
+
+
+def _dist_env() -> tuple[int, int, int]:
+    """(rank, world size, local rank) from torchrun's environment; (0, 1, 0) without it."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0
+    return int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def _device(local_rank: int) -> torch.device:
+    if torch.cuda.is_available():
+        torch.cuda.set_device(local_rank)
+        return torch.device("cuda", local_rank)
+    return torch.device("cpu")
+
+
+def _all_finite(loss: torch.Tensor, distributed: bool) -> bool:
+    ok = torch.isfinite(loss.detach()).to(torch.float32).reshape(1)
+    if distributed:
+        dist.all_reduce(ok, op=dist.ReduceOp.MIN)
+    return bool(ok.item() > 0)
+
+
+def _reduce_sums(values: list[float], device: torch.device, distributed: bool) -> list[float]:
+    if not distributed:
+        return values
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return [float(v) for v in t.tolist()]
+
+
+# -- config ---------------------------------------------------------------------------------
+
+
+def _resolve(config: SeVAEConfig) -> SeVAEConfig:
+    """Fill in the size from the store and check the values; validated against the schema."""
+    store = open_store(config.store)
+    size = config.size or f"{store.meta.height}x{store.meta.width}"
+    h, w = parse_size(size)
+    if h > store.meta.height or w > store.meta.width:
+        raise InputError(f"--size {h}x{w} is larger than the store's frames ({store.meta.height}x{store.meta.width})")
+    resolved = replace(config, size=f"{h}x{w}", store=str(config.store), out=str(config.out))
+    validate(resolved.to_json(), CONFIG_SCHEMA, None, f"{config.out}/config.json")
+    return resolved
+
+
+def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:
+    saved_path = run / "config.json"
+    if not saved_path.is_file():
+        raise InputError(f"{run}: nothing to resume (no config.json)")
+    saved = SeVAEConfig.from_json(json.loads(saved_path.read_text()))
+    for f in fields(SeVAEConfig):
+        if f.name in RESUMABLE or f.name in ("store", "out"):
+            continue
+        if f.name == "size" and config.size is None:
+            continue
+        if getattr(saved, f.name) != getattr(config, f.name):
+            raise InputError(f"{run}: --resume with {f.name}={getattr(config, f.name)!r} but the run was started "
+                             f"with {getattr(saved, f.name)!r}")
+    return replace(saved, epochs=config.epochs, workers=config.workers, lr=config.lr, resume=True,
+                   store=config.store, out=config.out)
+
+
+# -- pictures and metrics ---------------------------------------------------------------------
+
+
+def montage(depth: np.ndarray, valid: np.ndarray, weight: np.ndarray, recon: np.ndarray) -> np.ndarray:
+    """Rows of input / reconstruction / weights for (N,H,W) arrays; thin pixels (nu > 1) outlined."""
+    tiles = []
+    for d, v, wt, r in zip(depth, valid, weight, recon, strict=True):
+        thin = wt > 1.0
+        tin = colorize_depth(d, 1.0, v)
+        trec = colorize_depth(r, 1.0, np.ones_like(v))
+        theat = colorize_heat(wt)
+        for t in (tin, trec, theat):
+            outline(t, thin, (255, 255, 255))
+        tiles += [label_tile(tin, "input"), label_tile(trec, "reconstruction"), label_tile(theat, "weights")]
+    return grid(tiles, columns=3)
+
+
+def _montage_frames(ds: StoreDataset, n: int = 4, scan: int = 64) -> list[int]:
+    """Up to `n` frames among the first `scan`, those with thin obstacles first."""
+    picks = [i for i in range(min(scan, len(ds))) if bool((ds[i]["weight"] > 1).any())][:n]
+    rest = [i for i in range(min(scan, len(ds))) if i not in picks]
+    return (picks + rest)[:n]
+
+
+def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:
+    tmp = run / ".metrics.csv.tmp"
+    with open(tmp, "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        wr.writeheader()
+        for row in metrics:
+            wr.writerow({k: row.get(k, "") for k in METRIC_FIELDS})
+    os.replace(tmp, run / "metrics.csv")
+    series = {"train": [m["train_loss"] for m in metrics]}
+    if any(math.isfinite(m.get("val_loss", math.nan)) for m in metrics):
+        series["val"] = [m.get("val_loss", math.nan) for m in metrics]
+    save_line_chart(run / "loss.png", series, x=[m["epoch"] for m in metrics], title="loss per image", log_y=True)
+
+
+# -- model loading --------------------------------------------------------------------------
+
+
+def load_model(checkpoint: str | Path, map_location: str | torch.device = "cpu") -> tuple[SeVAE, SeVAEConfig]:
+    """The model of a checkpoint (in eval mode) and its run's config."""
+    state = load_checkpoint(checkpoint, map_location)
+    config = SeVAEConfig.from_json(dict(state["config"]))
+    h, w = parse_size(config.size or "")
+    model = SeVAE(h, w)
+    model.load_state_dict(state["model"])
+    model.eval()
+    return model.to(map_location), config
+
+
+# -- the loop ---------------------------------------------------------------------------------
+
+
+def _epoch_seed(seed: int, epoch: int, rank: int) -> int:
+    return int(np.random.SeedSequence([seed, epoch, rank]).generate_state(1, dtype=np.uint64)[0] >> 1)
+
+
+def _evaluate(model: nn.Module, loader: Any, size: tuple[int, int], device: torch.device, beta: float,
+              vanilla: bool, distributed: bool) -> tuple[float, float, float]:
+    model.eval()
+    sums = [0.0, 0.0, 0.0, 0.0]
+    with torch.no_grad():
+        for batch in loader:
+            x, valid, weight = prepare_batch(batch, size, device)
+            logits, mu, logvar = model(x)
+            terms = sevae_loss(logits, x, valid, None if vanilla else weight, mu, logvar, beta)
+            n = x.shape[0]
+            sums = [sums[0] + float(terms.total) * n, sums[1] + float(terms.recon) * n,
+                    sums[2] + float(terms.kl) * n, sums[3] + n]
+    total, recon, kl, n = _reduce_sums(sums, device, distributed)
+    model.train()
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    return total / n, recon / n, kl / n
+
+
+def train_sevae(config: SeVAEConfig, say: Callable[[str], None] | None = None) -> TrainResult:
+    """Train per `config`; returns the run directory and its metrics. Raises `TrainingError`
+    on a NaN or inf loss, leaving the previous epoch's checkpoint in place."""
+    rank, world, local_rank = _dist_env()
+    distributed = world > 1
+    if distributed and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    try:
+        return _train(config, say or (lambda _m: None), rank, world, local_rank, distributed)
+    finally:
+        if distributed and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: int, local_rank: int,
+           distributed: bool) -> TrainResult:
+    run = Path(config.out)
+    if config.resume:
+        config = _resume_config(config, run)
+    elif (run / LAST).exists() or (run / "config.json").exists():
+        raise InputError(f"{run}: already holds a run; pass --resume to continue it or choose a new --out")
+    config = _resolve(config)
+    if config.epochs < 1 or config.batch < 1 or config.lr <= 0:
+        raise InputError(f"epochs, batch and lr must be positive (got {config.epochs}, {config.batch}, {config.lr})")
+    device = _device(local_rank)
+    size = parse_size(config.size or "")
+    is_main = rank == 0
+
+    torch.manual_seed(config.seed)
+    model = SeVAE(*size).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    start_epoch = 0
+    metrics: list[dict[str, float]] = []
+    if config.resume:
+        state = load_checkpoint(run / LAST, device)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        for group in optimizer.param_groups:
+            group["lr"] = config.lr
+        start_epoch = int(state["epoch"])
+        metrics = [dict(m) for m in state["metrics"]]
+        say(f"resuming {run} after epoch {start_epoch}")
+    if is_main:
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
+    net: nn.Module = model
+    if distributed:
+        net = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
+
+    train_ds = StoreDataset(config.store, config.split, "train", flip=True)
+    train_loader = make_loader(train_ds, batch_size=config.batch, workers=config.workers, shuffle=True,
+                               seed=config.seed, distributed=distributed)
+    try:
+        val_ds: StoreDataset | None = StoreDataset(config.store, config.split, "val", flip=False)
+    except DataError:
+        val_ds = None
+    val_loader = None if val_ds is None else make_loader(
+        val_ds, batch_size=config.batch, workers=0, shuffle=False, seed=config.seed, distributed=distributed)
+    show_ds = val_ds if val_ds is not None else StoreDataset(config.store, config.split, "train", flip=False)
+    show = [show_ds[i] for i in _montage_frames(show_ds)] if is_main else []
+    say(f"training {'vanilla VAE' if config.vanilla else 'seVAE'} at {config.size} on {len(train_ds)} frames"
+        f"{'' if val_ds is None else f' (val {len(val_ds)})'}, {world} process(es), {device}")
+
+    last = run / LAST
+    with make_progress() as progress:
+        task = progress.add_task("epoch", total=None, rate="", visible=is_main)
+        for epoch in range(start_epoch, config.epochs):
+            torch.manual_seed(_epoch_seed(config.seed, epoch, rank))
+            sampler = train_loader.sampler
+            sampler.set_epoch(epoch)  # type: ignore[attr-defined]
+            progress.reset(task, total=len(train_loader), description=f"epoch {epoch + 1}/{config.epochs}")
+            net.train()
+            sums = [0.0, 0.0, 0.0, 0.0]
+            t0 = time.perf_counter()
+            for step, batch in enumerate(train_loader):
+                x, valid, weight = prepare_batch(batch, size, device)
+                logits, mu, logvar = net(x)
+                terms = sevae_loss(logits, x, valid, None if config.vanilla else weight, mu, logvar, config.beta)
+                if not _all_finite(terms.total, distributed):
+                    raise TrainingError(_nan_message(run, last, metrics, float(terms.total.detach()), epoch, step))
+                optimizer.zero_grad(set_to_none=True)
+                terms.total.backward()
+                optimizer.step()
+                n = x.shape[0]
+                sums = [sums[0] + float(terms.total.detach()) * n, sums[1] + float(terms.recon.detach()) * n,
+                        sums[2] + float(terms.kl.detach()) * n, sums[3] + n]
+                fps = sums[3] * world / max(time.perf_counter() - t0, 1e-9)
+                progress.update(task, advance=1, rate=f"loss {sums[0] / sums[3]:.1f} · {fps:.0f} frames/s")
+            seconds = time.perf_counter() - t0
+            total, recon, kl, n = _reduce_sums(sums, device, distributed)
+            v_total, v_recon, v_kl = (math.nan, math.nan, math.nan) if val_loader is None else _evaluate(
+                net, val_loader, size, device, config.beta, config.vanilla, distributed)
+            row = {"epoch": float(epoch + 1), "train_loss": total / n, "train_recon": recon / n, "train_kl": kl / n,
+                   "val_loss": v_total, "val_recon": v_recon, "val_kl": v_kl, "frames_per_s": n / seconds,
+                   "seconds": seconds, "lr": config.lr}
+            metrics.append(row)
+            if is_main:
+                save_checkpoint(last, {"epoch": epoch + 1, "config": config.to_json(), "model": model.state_dict(),
+                                       "optimizer": optimizer.state_dict(), "metrics": metrics})
+                _write_metrics(run, metrics)
+                _save_montage(run / f"recon_epoch{epoch + 1:03d}.png", model, show, size, device)
+                say(f"epoch {epoch + 1}/{config.epochs}: loss {row['train_loss']:.2f} (recon {row['train_recon']:.2f},"
+                    f" kl {row['train_kl']:.2f}), val {v_total:.2f}, {row['frames_per_s']:.0f} frames/s")
+    return TrainResult(run=run, checkpoint=last, epochs=config.epochs, metrics=metrics)
+
+
+def _nan_message(run: Path, last: Path, metrics: list[dict[str, float]], value: float, epoch: int, step: int) -> str:
+    if last.exists():
+        done = int(metrics[-1]["epoch"]) if metrics else 0
+        kept = f"the last good checkpoint {last} (after epoch {done}) is kept"
+    else:
+        kept = "no checkpoint had been written yet"
+    return (f"{run}: loss became {value} at epoch {epoch + 1}, step {step + 1}; training stopped and {kept}. "
+            "Try a lower --lr.")
+
+
+def _save_montage(path: Path, model: SeVAE, items: list[dict[str, torch.Tensor]], size: tuple[int, int],
+                  device: torch.device) -> None:
+    if not items:
+        return
+    batch = {k: torch.stack([it[k] for it in items]) for k in ("depth", "valid", "weight")}
+    x, valid, weight = prepare_batch(batch, size, device)
+    was_training = model.training
+    model.eval()
+    recon = model.reconstruct(x)
+    model.train(was_training)
+    save_png(path, montage(x[:, 0].cpu().numpy(), valid[:, 0].cpu().numpy(), weight[:, 0].cpu().numpy(),
+                           recon[:, 0].cpu().numpy()))

@@ -1,0 +1,93 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from depthkit.episodes.collect import CollectConfig, collides, fly_episode
+from depthkit.episodes.datapoints import episode_datapoints, flip_actions
+from depthkit.episodes.dynamics import Robot, RobotState, Timing
+from depthkit.geometry import Intrinsics
+from depthkit.sim.render import Renderer
+from depthkit.sim.shapes import Box, Cylinder
+from depthkit.sim.world import World, WorldConfig, WorldObject
+
+EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+BOUNDS = ((-10.0, -10.0, 0.0), (20.0, 10.0, 6.0))
+
+
+def wall_world(x: float) -> World:
+    wall = WorldObject(1, "wall", 0.3, False, (Box((x + 0.15, 0.0, 2.0), EYE, (0.15, 8.0, 3.0)),))
+    return World("wall", WorldConfig(), (wall,), BOUNDS)
+
+
+def asymmetric_world(sign: float = 1.0) -> World:
+    objs = (
+        WorldObject(1, "box", 1.0, False, (Box((7.0, sign * 1.5, 2.0), EYE, (0.5, 0.5, 2.0)),)),
+        WorldObject(2, "rod", 0.04, True, (Cylinder((5.0, sign * -0.8, 0.0), (5.0, sign * -0.8, 5.0), 0.02),)),
+        WorldObject(3, "wall", 0.3, False, (Box((12.0, sign * 3.0, 2.0), EYE, (0.15, 4.0, 3.0)),)),
+    )
+    return World("asym" if sign > 0 else "asym-mirrored", WorldConfig(), objs, BOUNDS)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = Renderer(96, 54, Intrinsics.from_fov(96, 54, 87.0), 10.0)
+    yield r
+    r.close()
+
+
+def test_first_collision_label_is_where_the_wall_is(renderer) -> None:
+    world = wall_world(6.0)
+    cfg = CollectConfig(episodes=1, timeout_s=10.0, timing=Timing(horizon=15))
+    start = RobotState(position=np.array([0.0, 0.0, 2.0]))
+    rec = fly_episode(world, lambda pose: renderer.render(world, pose), cfg, np.random.default_rng(0),
+                      start=start, policy=lambda k, s: np.array([1.5, 0, 0, 0], np.float32))
+    assert rec.end == "collision"
+    k_c = len(rec) - 1
+    # geometry: the sphere (r = 0.3) touches the wall face at x = 6.0 when its centre passes 5.7
+    robot, s = Robot(cfg.robot, cfg.timing), start
+    for _ in range(k_c):
+        s = robot.act(s, np.array([1.5, 0, 0, 0], np.float32))[-1]
+    assert s.position[0] < 5.7
+    assert robot.act(s, np.array([1.5, 0, 0, 0], np.float32))[-1].position[0] >= 5.7 - 1.5 * cfg.timing.dt * 10
+    dp = episode_datapoints(np.stack(rec.partial), np.stack(rec.actions), np.array(rec.collided),
+                            horizon=15, v_max=2.0, rng=np.random.default_rng(0))
+    first = int(np.argmax(dp.labels[0])) if dp.labels[0].any() else None
+    assert first == (k_c if k_c < 15 else None)
+    # the wall fills the view before the crash and is nearer than at the start
+    assert rec.depth[-1][27, 48] < rec.depth[0][27, 48] and rec.ids[-1][27, 48] == 1
+
+
+def test_collides_counts_ground_and_ceiling() -> None:
+    world = wall_world(6.0)
+    pts = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 0.2], [0.0, 0.0, 3.9], [5.8, 0.0, 2.0]])
+    assert collides(world, pts, 0.3, ceiling_m=4.0).tolist() == [False, True, True, True]
+
+
+def test_flipped_actions_in_the_mirrored_world_mirror_everything(renderer) -> None:
+    world, mirrored = asymmetric_world(1.0), asymmetric_world(-1.0)
+    cfg = CollectConfig(episodes=1, timeout_s=8.0)
+    rng = np.random.default_rng(3)
+    plan = [np.array([1.8, rng.uniform(-0.6, 0.6), 0.0, rng.uniform(-0.3, 0.3)], np.float32) for _ in range(40)]
+    start = RobotState(position=np.array([0.0, 0.3, 2.0]), yaw=0.1)
+    start_m = RobotState(position=np.array([0.0, -0.3, 2.0]), yaw=-0.1)
+    a = fly_episode(world, lambda p: renderer.render(world, p), cfg, np.random.default_rng(0), start=start,
+                    policy=lambda k, s: plan[k])
+    b = fly_episode(mirrored, lambda p: renderer.render(mirrored, p), cfg, np.random.default_rng(0),
+                    start=start_m, policy=lambda k, s: flip_actions(plan[k]))
+    assert len(a) == len(b) and a.collided == b.collided
+    for sa, sb in zip(a.states, b.states, strict=True):
+        np.testing.assert_allclose(sa.position * [1, -1, 1], sb.position, atol=1e-9)
+    for da, db in zip(a.depth, b.depth, strict=True):
+        close = np.abs(da[:, ::-1] - db) < 0.01
+        assert close.mean() > 0.99
+    np.testing.assert_allclose(np.stack(a.partial) * [1, -1, 1, -1, -1, 1], np.stack(b.partial), atol=1e-5)
+
+
+def test_same_seed_same_episode(renderer) -> None:
+    world = asymmetric_world()
+    cfg = CollectConfig(episodes=1, timeout_s=5.0)
+    runs = [fly_episode(world, lambda p: renderer.render(world, p), cfg, np.random.default_rng(7)) for _ in range(2)]
+    assert len(runs[0]) == len(runs[1])
+    np.testing.assert_array_equal(np.stack(runs[0].actions), np.stack(runs[1].actions))
+    np.testing.assert_array_equal(np.stack(runs[0].depth), np.stack(runs[1].depth))

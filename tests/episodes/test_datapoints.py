@@ -1,0 +1,80 @@
+from __future__ import annotations
+
+import numpy as np
+
+from depthkit.episodes.datapoints import balance, episode_datapoints, flip_actions, flip_state, with_flips
+
+T = 4
+
+
+def episode(r: int, collide: bool):
+    states = np.arange(r * 6, dtype=np.float32).reshape(r, 6)
+    actions = np.arange(r * 4, dtype=np.float32).reshape(r, 4) + 100
+    collided = np.zeros(r, bool)
+    if collide:
+        collided[-1] = True
+    return states, actions, collided
+
+
+def test_collision_episode_labels_and_padding() -> None:
+    s, a, c = episode(6, True)  # collision during step 5
+    dp = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
+    assert dp.frame.tolist() == [0, 1, 2, 3, 4, 5]
+    assert dp.labels[0].tolist() == [0, 0, 0, 0]  # steps 0..3
+    assert dp.labels[2].tolist() == [0, 0, 0, 1]  # steps 2..5: collides during step 5
+    assert dp.labels[4].tolist() == [0, 1, 1, 1]  # one real step left before the crash, then padding
+    assert dp.padded.tolist() == [0, 0, 0, 1, 2, 3]
+    np.testing.assert_array_equal(dp.actions[3, :3], a[3:6])
+    assert (dp.actions[5, 1:, 0] != a[5, 0]).all()  # random padding, not repeats
+    np.testing.assert_array_equal(dp.state, s)
+
+
+def test_timeout_tails_are_dropped() -> None:
+    s, a, c = episode(6, False)
+    dp = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
+    assert dp.frame.tolist() == [0, 1, 2] and dp.labels.sum() == 0 and dp.padded.sum() == 0
+
+
+def test_balance_replicates_positives_with_fresh_padding() -> None:
+    s, a, c = episode(30, True)
+    dp = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
+    before = dp.positive_ratio
+    out = balance(dp, 0.5, np.random.default_rng(1), 2.0)
+    assert before < 0.2 and abs(out.positive_ratio - 0.5) < 0.05
+    extra = out.take(np.arange(len(dp), len(out)))
+    padded = extra.padded > 0
+    assert padded.any()
+    j = int(np.flatnonzero(padded)[0])
+    original = int(np.flatnonzero(dp.frame == extra.frame[j])[0])
+    p = int(extra.padded[j])
+    assert not np.array_equal(extra.actions[j, -p:], dp.actions[original, -p:])
+    np.testing.assert_array_equal(extra.labels[j], dp.labels[original])
+
+
+def test_flip_negates_the_mirrored_components_and_twice_is_identity() -> None:
+    state = np.array([1, 2, 3, 4, 5, 6], np.float32)
+    assert flip_state(state).tolist() == [1, -2, 3, -4, -5, 6]
+    action = np.array([1, 2, 3, 4], np.float32)
+    assert flip_actions(action).tolist() == [1, -2, 3, -4]
+    np.testing.assert_array_equal(flip_state(flip_state(state)), state)
+    s, a, c = episode(8, True)
+    dp = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
+    both = with_flips(dp)
+    assert len(both) == 2 * len(dp) and both.flipped.sum() == len(dp)
+    np.testing.assert_array_equal(both.labels[len(dp):], dp.labels)
+
+
+def test_held_primitive_is_a_constant_sequence_in_the_frame_of_its_first_step() -> None:
+    from depthkit.episodes.primitives import from_reference, to_reference
+
+    a0 = np.array([1.0, 0.5, 0.1, 0.6], np.float32)
+    ref = to_reference(a0, 0.3)
+    np.testing.assert_allclose(from_reference(ref, 0.3), a0, atol=1e-6)
+    yaws = np.array([0.3, 0.6, 0.8, 0.85, 0.9, 0.9])
+    refs = np.repeat(ref[None], 6, axis=0)
+    actions = np.stack([from_reference(ref, y) for y in yaws])
+    assert actions[3, 3] < a0[3]  # re-expressed per step, the steering angle shrinks
+    s, _, c = episode(6, False)
+    dp = episode_datapoints(s, actions, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0),
+                            references=refs, yaws=yaws)
+    np.testing.assert_allclose(dp.actions[0], np.repeat(a0[None], T, axis=0), atol=1e-6)

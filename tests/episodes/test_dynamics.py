@@ -1,0 +1,77 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from depthkit.episodes.dynamics import Robot, RobotConfig, RobotState, Timing
+from depthkit.episodes.errors import EpisodeError
+from depthkit.episodes.primitives import PrimitiveLibrary, primitive_action, sample_primitive
+
+
+def fly(action, steps=30, state=None):
+    robot = Robot()
+    s = state or RobotState(position=np.array([0.0, 0.0, 2.0]))
+    trace = []
+    for _ in range(steps):
+        path = robot.act(s, np.asarray(action, np.float32))
+        trace.extend(path)
+        s = path[-1]
+    return s, trace
+
+
+def test_steady_state_tracks_a_constant_reference() -> None:
+    s, _ = fly([1.5, 0.0, 0.3, 0.0])
+    np.testing.assert_allclose(s.partial()[:3], [1.5, 0.0, 0.3], atol=1e-3)
+    assert abs(s.roll) < 1e-3 and abs(s.pitch) < 1e-3  # no acceleration left, level again
+
+
+def test_pitch_and_roll_sign_conventions() -> None:
+    robot = Robot()
+    s0 = RobotState(position=np.array([0.0, 0.0, 2.0]))
+    forward = robot.act(s0, np.array([2.0, 0, 0, 0], np.float32))[3]
+    left = robot.act(s0, np.array([0, 2.0, 0, 0], np.float32))[3]
+    assert forward.pitch > 0.05 and abs(forward.roll) < 1e-9  # nose down to speed up forward
+    assert left.roll < -0.05 and abs(left.pitch) < 1e-9  # roll toward +y (left) is negative
+    assert forward.velocity[0] > 0 and left.velocity[1] > 0
+
+
+def test_acceleration_and_yaw_rate_limits() -> None:
+    cfg = RobotConfig(max_accel=2.0, max_yaw_rate=0.5)
+    robot = Robot(cfg, Timing())
+    s = RobotState(position=np.array([0.0, 0.0, 2.0]))
+    path = robot.act(s, np.array([2.0, 0.0, 0.0, 1.5], np.float32))
+    dv = np.diff([p.velocity[0] for p in path]) / robot.timing.dt
+    assert dv.max() <= 2.0 + 1e-9
+    rates = np.array([p.yaw_rate for p in path])
+    assert np.abs(rates).max() == pytest.approx(0.5)
+    assert path[-1].yaw == pytest.approx(0.5 * robot.timing.action_dt, rel=0.05)
+
+
+def test_action_is_in_the_vehicle_frame() -> None:
+    s = RobotState(position=np.zeros(3) + [0, 0, 2], yaw=np.pi / 2)
+    end, _ = fly([1.0, 0.0, 0.0, 0.0], state=s)
+    np.testing.assert_allclose(end.velocity, [0.0, 1.0, 0.0], atol=1e-3)  # forward is world +y
+
+
+def test_primitive_library_shape_and_angles() -> None:
+    lib = PrimitiveLibrary()
+    seqs = lib.sequences(speed=1.5, horizon=15, pitch=np.radians(5))
+    assert seqs.shape == (256, 15, 4)
+    yaw, elev = lib.angles(np.radians(5))
+    assert np.degrees(yaw).max() == pytest.approx(0.45 * 87) and np.degrees(elev).max() == pytest.approx(15)
+    np.testing.assert_allclose(np.linalg.norm(seqs[:, 0, :3], axis=1), 1.5, atol=1e-5)
+    np.testing.assert_allclose(seqs[:, 0, 3], yaw, atol=1e-6)
+    a = primitive_action(0.0, 0.0, 2.0)
+    np.testing.assert_allclose(a, [2.0, 0, 0, 0])
+    rng = np.random.default_rng(0)
+    samples = np.stack([sample_primitive(rng, 2.0) for _ in range(500)])
+    assert np.abs(samples[:, 3]).max() <= np.radians(43.5) and np.linalg.norm(samples[:, :3], axis=1).max() <= 2.0
+
+
+def test_impossible_parameters() -> None:
+    with pytest.raises(EpisodeError, match="horizon"):
+        Timing(horizon=0)
+    with pytest.raises(EpisodeError, match="v-max"):
+        Timing(v_max=0)
+    with pytest.raises(EpisodeError):
+        RobotConfig(radius=-1)

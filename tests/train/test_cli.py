@@ -1,0 +1,52 @@
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import typer
+from typer.testing import CliRunner
+
+from cli.train import register
+from depthkit.train import TrainResult, load_checkpoint
+
+
+def _app() -> typer.Typer:
+    app = typer.Typer()
+    register(app)
+    return app
+
+
+def test_train_sevae_command_and_resume(tiny_store: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    out = tmp_path / "run"
+    args = ["train", "sevae", str(tiny_store), "--out", str(out), "--epochs", "1", "--batch", "8", "--workers", "0",
+            "--vanilla", "--size", "135x240"]
+    res = runner.invoke(_app(), args)
+    assert res.exit_code == 0, res.output
+    assert "epoch 1/1" in res.output and "checkpoint:" in res.output
+    again = runner.invoke(_app(), args)
+    assert again.exit_code == 2 and "--resume" in again.output
+    res = runner.invoke(_app(), [*args[:5], "--epochs", "2", "--batch", "8", "--workers", "0", "--vanilla", "--resume"])
+    assert res.exit_code == 0, res.output
+    assert load_checkpoint(out / "last.pt")["epoch"] == 2
+
+
+def test_eval_encode_and_export_commands(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
+    runner = CliRunner()
+    ev = tmp_path / "ev"
+    res = runner.invoke(_app(), ["eval", "recon", str(tiny_store), "--checkpoint", str(trained.checkpoint), "--fft",
+                                 "--out", str(ev)])
+    assert res.exit_code == 0, res.output
+    assert "Semantic pixels" in res.output and (ev / "recon.csv").is_file() and (ev / "recon.png").is_file()
+    bad = runner.invoke(_app(), ["eval", "recon", str(tiny_store), "--side", "test", "--fft"])
+    assert bad.exit_code == 2 and "--side" in bad.output
+    store = tmp_path / "s.zarr"
+    shutil.copytree(tiny_store, store)
+    res = runner.invoke(_app(), ["encode", str(store), "--checkpoint", str(trained.checkpoint)])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("latents") == 4
+    res = runner.invoke(_app(), ["export-model", str(trained.checkpoint), str(tmp_path / "enc.onnx")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "enc.onnx").is_file() and "max |onnx - torch|" in res.output
+    missing = runner.invoke(_app(), ["export-model", str(tmp_path / "nope.pt"), str(tmp_path / "x.onnx")])
+    assert missing.exit_code == 2 and "no such checkpoint" in missing.output

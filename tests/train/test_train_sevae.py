@@ -1,0 +1,109 @@
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import pytest
+import torch
+
+from depthkit.errors import DepthkitError, InputError
+from depthkit.store.schema import validate
+from depthkit.train import TrainingError, TrainResult, load_checkpoint, load_model, train_sevae
+from tests.train.conftest import tiny_config
+
+
+def test_run_directory_is_complete(trained: TrainResult) -> None:
+    run = trained.run
+    names = {p.name for p in run.iterdir()}
+    assert {"config.json", "metrics.csv", "loss.png", "recon_epoch001.png", "recon_epoch002.png", "last.pt"} <= names
+    cfg = json.loads((run / "config.json").read_text())
+    validate(cfg, "sevae-config.schema.json", None, "config.json")
+    assert cfg["size"] == "135x240" and cfg["vanilla"] is False and cfg["epochs"] == 2
+    rows = list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))
+    assert [float(r["epoch"]) for r in rows] == [1.0, 2.0]
+    assert all(float(r["train_loss"]) > 0 and float(r["val_loss"]) > 0 for r in rows)
+    assert float(rows[1]["train_loss"]) < float(rows[0]["train_loss"])
+    assert cv2.imread(str(run / "loss.png")) is not None
+    montage = cv2.imread(str(run / "recon_epoch002.png"))
+    assert montage is not None and montage.shape[1] > 3 * 240  # input / reconstruction / weights
+
+
+def test_checkpoint_loads_with_weights_only(trained: TrainResult) -> None:
+    state = torch.load(trained.checkpoint, weights_only=True)
+    assert state["epoch"] == 2 and state["optimizer"]["state"] and len(state["metrics"]) == 2
+    model, config = load_model(trained.checkpoint)
+    assert config.size == "135x240" and not model.training
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, state["model"][k])
+    assert model.encode(torch.rand(1, 1, 135, 240)).shape == (1, 128)
+
+
+def test_resume_continues_bit_for_bit(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
+    train_sevae(tiny_config(tiny_store, tmp_path / "b", epochs=1))
+    resumed = train_sevae(tiny_config(tiny_store, tmp_path / "b", epochs=2, resume=True))
+    a = load_checkpoint(trained.checkpoint)
+    b = load_checkpoint(resumed.checkpoint)
+    assert a["epoch"] == b["epoch"] == 2
+    assert a["model"].keys() == b["model"].keys()
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    for k, sa in a["optimizer"]["state"].items():
+        for name, t in sa.items():
+            assert torch.equal(t, b["optimizer"]["state"][k][name]), (k, name)
+    for ma, mb in zip(trained.metrics, resumed.metrics, strict=True):
+        assert ma["train_loss"] == mb["train_loss"] and ma["val_loss"] == mb["val_loss"]
+    assert len(list(csv.DictReader((tmp_path / "b" / "metrics.csv").read_text().splitlines()))) == 2
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tiny_store: Path, trained: TrainResult,
+                                                           tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(trained.run, run)
+    last = run / "last.pt"
+    before = hashlib.sha256(last.read_bytes()).hexdigest()
+    expected = r"loss became (nan|inf).*last good checkpoint .*last\.pt \(after epoch 2\)"
+    with pytest.raises(TrainingError, match=expected):
+        train_sevae(tiny_config(tiny_store, run, epochs=4, lr=1e30, resume=True))
+    assert hashlib.sha256(last.read_bytes()).hexdigest() == before
+    assert len(list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))) == 2
+    assert issubclass(TrainingError, InputError)
+
+
+def test_existing_run_needs_resume_and_a_matching_config(tiny_store: Path, trained: TrainResult,
+                                                         tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="--resume"):
+        train_sevae(tiny_config(tiny_store, trained.run))
+    with pytest.raises(InputError, match="beta"):
+        train_sevae(tiny_config(tiny_store, trained.run, beta=2.0, epochs=3, resume=True))
+    with pytest.raises(InputError, match="nothing to resume"):
+        train_sevae(tiny_config(tiny_store, tmp_path / "other", resume=True))
+
+
+def test_invalid_config_is_rejected(tiny_store: Path, tmp_path: Path) -> None:
+    with pytest.raises(DepthkitError, match="batch"):
+        train_sevae(tiny_config(tiny_store, tmp_path / "run", batch=0))
+    with pytest.raises(InputError, match="larger"):
+        train_sevae(tiny_config(tiny_store, tmp_path / "run", size="270x480"))
+    with pytest.raises(DepthkitError, match="size"):
+        train_sevae(replace(tiny_config(tiny_store, tmp_path / "run"), size="20x20"))
+    assert not (tmp_path / "run" / "last.pt").exists()
+
+
+def test_downsized_training_from_a_larger_store(tmp_path: Path) -> None:
+    from depthkit.data import make_split
+    from depthkit.store import create_store
+    from tests.data.conftest import add_sequence
+
+    store = create_store(tmp_path / "big.zarr", height=270, width=480)
+    add_sequence(store, "a", 4, kind="sim")
+    add_sequence(store, "b", 4, kind="realsense")
+    make_split(store, name="default", val=0.5, seed=0)
+    res = train_sevae(tiny_config(Path(store.path), tmp_path / "run", size="135x240", batch=4))
+    model, cfg = load_model(res.checkpoint)
+    assert model.size == (135, 240) and cfg.size == "135x240"
+    assert Path(res.run, "recon_epoch001.png").is_file()
