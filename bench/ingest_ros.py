@@ -36,7 +36,8 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-ros-"))
     try:
         fx = w / (2 * np.tan(np.radians(87) / 2))
-        unique = [np.round(f.depth_m * 1000).astype(np.uint16) for f in synthetic_frames(min(args.unique, n), h, w, seed=7)]
+        scenes = synthetic_frames(min(args.unique, n), h, w, seed=7)
+        unique = [np.round(f.depth_m * 1000).astype(np.uint16) for f in scenes]
         depth = [unique[i % len(unique)] for i in range(n)]
         t = time.perf_counter()
         bag = write_recording(tmp / "bench.bag", depth, intrinsics=(fx, fx, (w - 1) / 2, (h - 1) / 2))

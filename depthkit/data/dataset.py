@@ -25,7 +25,7 @@ from depthkit.label.weights import PROPOSED_LABEL, WeightConfig, thin_weights
 from depthkit.store import FRAMES_PER_SHARD, open_store
 from depthkit.store.store import Store
 
-__all__ = ["StoreDataset", "ExportDataset", "flip_item"]
+__all__ = ["ExportDataset", "StoreDataset", "flip_item"]
 
 
 def flip_item(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

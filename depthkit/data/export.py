@@ -30,7 +30,7 @@ from depthkit.store import FRAMES_PER_SHARD
 from depthkit.store.schema import validate
 from depthkit.store.store import Store, utc_now
 
-__all__ = ["export_split", "open_export", "Export"]
+__all__ = ["Export", "export_split", "open_export"]
 
 Format = Literal["hdf5", "zarr"]
 DepthDtype = Literal["uint16", "float32"]

@@ -16,7 +16,7 @@ from torch.utils.data import Sampler
 
 from depthkit.data.dataset import StoreDataset
 
-__all__ = ["ShardAwareSampler", "DistributedShardAwareSampler", "block_order"]
+__all__ = ["DistributedShardAwareSampler", "ShardAwareSampler", "block_order"]
 
 
 def _blocks(dataset: StoreDataset) -> list[np.ndarray]:

@@ -25,7 +25,7 @@ from depthkit.store import format as fmt
 from depthkit.store.schema import validate
 from depthkit.store.store import Shard, Store, utc_now
 
-__all__ = ["Split", "make_split", "load_split", "split_names", "split_table", "Side"]
+__all__ = ["Side", "Split", "load_split", "make_split", "split_names", "split_table"]
 
 Side = Literal["train", "val"]
 SPLITS = "splits"

@@ -22,7 +22,7 @@ from depthkit.episodes.errors import EpisodeError
 from depthkit.store import format as fmt
 from depthkit.store.store import Store, utc_now
 
-__all__ = ["build_datapoints", "load_datapoints", "datapoint_names", "episode_stats", "EPISODE_VERSION"]
+__all__ = ["EPISODE_VERSION", "build_datapoints", "datapoint_names", "episode_stats", "load_datapoints"]
 
 EPISODE_VERSION = 1
 FIELDS = ("episode", "frame", "state", "actions", "labels", "flipped", "padded")

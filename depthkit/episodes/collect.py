@@ -28,7 +28,7 @@ from depthkit.store import ShardWriter, Source
 from depthkit.store import format as fmt
 from depthkit.store.store import Store
 
-__all__ = ["CollectConfig", "EpisodeRecord", "collect_episodes", "fly_episode", "collides"]
+__all__ = ["CollectConfig", "EpisodeRecord", "collect_episodes", "collides", "fly_episode"]
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import numpy as np
 
 from depthkit.episodes.errors import EpisodeError
 
-__all__ = ["RobotConfig", "Timing", "RobotState", "Robot", "yaw_matrix"]
+__all__ = ["Robot", "RobotConfig", "RobotState", "Timing", "yaw_matrix"]
 
 G = 9.81
 

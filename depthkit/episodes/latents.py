@@ -24,7 +24,7 @@ from depthkit.progress import make_progress
 from depthkit.store import format as fmt
 from depthkit.store.store import Shard, Store
 
-__all__ = ["ensure_episode_latents", "encode_frames", "LATENT_ARRAYS"]
+__all__ = ["LATENT_ARRAYS", "encode_frames", "ensure_episode_latents"]
 
 LATENT_ARRAYS = ("latent_mu", "latent_mu_flipped")
 

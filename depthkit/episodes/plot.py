@@ -13,7 +13,7 @@ from depthkit.sim.world import World
 from depthkit.store import format as fmt
 from depthkit.store.store import Store
 
-__all__ = ["plot_episode", "top_down", "draw_track"]
+__all__ = ["draw_track", "plot_episode", "top_down"]
 
 PX_PER_M = 8
 

@@ -6,8 +6,8 @@ pixels; ``semantic pixels``: valid pixels of thin-obstacle instances, whatever t
 with depth normalised to [0, 1]:
 
 * ``mse``: squared error averaged over all pixels of the region in the group;
-* ``sse_per_image``: squared error summed over the region of one image, averaged over the
-  images (the scale of the paper's Table I numbers).
+* ``sse_per_image``: squared error summed over the region of one image, averaged over all
+  images of the group (the scale of the paper's Table I numbers).
 
 Reconstructions come from the latent mean (no sampling). All checkpoints must share one
 input size; frames are resized to it as in training (`depthkit.train.data`).
@@ -146,7 +146,6 @@ def evaluate_recon(
     loader = make_loader(ds, batch_size=batch, workers=0, shuffle=False)
     sse: dict[tuple[str, str, str], float] = defaultdict(float)
     pix: dict[tuple[str, str, str], int] = defaultdict(int)
-    img_sse: dict[tuple[str, str, str], float] = defaultdict(float)
     images: dict[str, int] = defaultdict(int)
     picks: dict[tuple[str, bool], list[dict[str, np.ndarray]]] = defaultdict(list)
     with torch.no_grad():
@@ -164,9 +163,7 @@ def evaluate_recon(
                 for name, r in recons.items():
                     err = (x[j] - r[j]).pow(2)
                     for region, mask in ((REGIONS[0], valid[j]), (REGIONS[1], thin[j])):
-                        s = float(err[mask].sum())
-                        sse[(g, name, region)] += s
-                        img_sse[(g, name, region)] += s
+                        sse[(g, name, region)] += float(err[mask].sum())
                         pix[(g, name, region)] += int(mask.sum())
                 has_thin = bool(thin[j].any())
                 bucket = picks[(g, has_thin)]
@@ -182,7 +179,7 @@ def evaluate_recon(
                 key = (g, name, region)
                 n = pix[key]
                 rows.append(ReconRow(group=g, images=images[g], method=name, region=region, pixels=n,
-                                     mse=sse[key] / n if n else float("nan"), sse_per_image=img_sse[key] / images[g]))
+                                     mse=sse[key] / n if n else float("nan"), sse_per_image=sse[key] / images[g]))
     md = (f"Reconstruction MSE (depth in [0, 1], {hw[0]}x{hw[1]}), {side} side of split {split!r}\n\n"
           + _markdown(rows, methods, "mse") + "\n" + _markdown(rows, methods, "sse_per_image"))
     say(md)
@@ -193,8 +190,9 @@ def evaluate_recon(
         with open(outdir / "recon.csv", "w", newline="") as f:
             wr = csv.writer(f)
             wr.writerow(["group", "images", "method", "region", "pixels", "mse", "sse_per_image"])
-            for r in rows:
-                wr.writerow([r.group, r.images, r.method, r.region, r.pixels, f"{r.mse:.8g}", f"{r.sse_per_image:.8g}"])
+            for row in rows:
+                wr.writerow([row.group, row.images, row.method, row.region, row.pixels, f"{row.mse:.8g}",
+                             f"{row.sse_per_image:.8g}"])
         (outdir / "recon.md").write_text(md)
         files += [outdir / "recon.csv", outdir / "recon.md"]
         figure_items = _figure_items(picks, figure_rows)

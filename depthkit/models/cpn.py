@@ -14,7 +14,7 @@ from typing import Any
 import torch
 from torch import nn
 
-__all__ = ["CPN", "CPNConfig", "cpn_loss"]
+__all__ = ["CPN", "CPNConfig", "EndToEndCPN", "ResNet8", "cpn_loss"]
 
 
 @dataclass(frozen=True)
@@ -67,3 +67,62 @@ class CPN(nn.Module):
 def cpn_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     """Binary cross-entropy per horizon step, averaged over steps and batch."""
     return nn.functional.binary_cross_entropy_with_logits(logits, labels.float())
+
+
+class ResNet8(nn.Module):
+    """The ORACLE image branch: DroNet's ResNet-8, with batch norm and max-pool, on raw depth."""
+
+    def __init__(self, in_channels: int = 1) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(nn.Conv2d(in_channels, 32, 5, stride=2, padding=2), nn.MaxPool2d(3, stride=2))
+        self.blocks = nn.ModuleList([_ResBlock(32, 32), _ResBlock(32, 64), _ResBlock(64, 128)])
+        self.out = nn.ReLU()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.stem(x)
+        for block in self.blocks:
+            x = block(x)
+        return torch.flatten(self.out(x), 1)
+
+
+class _ResBlock(nn.Module):
+    def __init__(self, cin: int, cout: int) -> None:
+        super().__init__()
+        self.main = nn.Sequential(
+            nn.BatchNorm2d(cin), nn.ReLU(), nn.Conv2d(cin, cout, 3, stride=2, padding=1),
+            nn.BatchNorm2d(cout), nn.ReLU(), nn.Conv2d(cout, cout, 3, stride=1, padding=1),
+        )
+        self.skip = nn.Conv2d(cin, cout, 1, stride=2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.main(x) + self.skip(x)
+
+
+class EndToEndCPN(nn.Module):
+    """The end-to-end baseline: ResNet-8 features of the depth image replace the seVAE latent.
+
+    ``image_features`` maps (B, 1, H, W) to the same 128 values the CPN takes as its latent;
+    everything after is the CPN unchanged, so the planner and the evaluation treat both alike.
+    """
+
+    def __init__(self, height: int, width: int, config: CPNConfig | None = None) -> None:
+        super().__init__()
+        self.size = (height, width)
+        self.backbone = ResNet8()
+        with torch.no_grad():
+            n = self.backbone(torch.zeros(1, 1, height, width)).shape[1]
+        self.cpn = CPN(config)
+        self.project = nn.Linear(n, self.cpn.config.latent)
+        self.config = self.cpn.config
+
+    def image_features(self, image: torch.Tensor) -> torch.Tensor:
+        return self.project(self.backbone(image))
+
+    def initial_state(self, latent: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.cpn.initial_state(latent, state)
+
+    def rollout(self, h0: torch.Tensor, c0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.cpn.rollout(h0, c0, actions)
+
+    def forward(self, image: torch.Tensor, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.cpn(self.image_features(image), state, actions)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,7 +49,8 @@ def run_onnx(path: str | Path, x: np.ndarray) -> np.ndarray:
     except ImportError:
         from onnx.reference import ReferenceEvaluator
 
-        return np.asarray(ReferenceEvaluator(str(path)).run(None, {"depth": x})[0])
+        outputs: Any = ReferenceEvaluator(str(path)).run(None, {"depth": x})
+        return np.asarray(outputs[0])
 
 
 def export_encoder(checkpoint: str | Path, out: str | Path, *, torchscript: bool = False, atol: float = 1e-4,

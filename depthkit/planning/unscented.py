@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SigmaPoints", "sigma_points", "default_covariance"]
+__all__ = ["SigmaPoints", "default_covariance", "sigma_points"]
 
 
 @dataclass(frozen=True)

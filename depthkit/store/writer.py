@@ -214,6 +214,17 @@ class ShardWriter:
             for name in names
         }
 
+    def set_source(self, source: Source, shard_id: str | None = None) -> None:
+        """Bind the source (and the shard id derived from it) late, before commit.
+
+        Lets an ingester hash a recording while decoding and writing it, instead of first.
+        """
+        if source.kind not in fmt.SOURCE_KINDS:
+            raise InputError(f"{self.store.path}: unknown source kind {source.kind!r}")
+        self._attrs["source"] = source.to_dict()
+        if shard_id is not None:
+            self.shard_id = shard_id
+
     def set_extra(self, **facts: Any) -> None:
         """Add source-specific facts to the shard's ``extra`` attributes before commit."""
         self._attrs.setdefault("extra", {}).update(facts)

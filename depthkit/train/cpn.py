@@ -23,7 +23,7 @@ import torch
 
 from depthkit.episodes.build import load_datapoints
 from depthkit.episodes.latents import LATENT_ARRAYS, ensure_episode_latents
-from depthkit.models.cpn import CPN, CPNConfig, cpn_loss
+from depthkit.models.cpn import CPN, CPNConfig, EndToEndCPN, cpn_loss
 from depthkit.progress import make_progress
 from depthkit.store import format as fmt
 from depthkit.store import open_store
@@ -32,14 +32,15 @@ from depthkit.train.checkpoint import load_checkpoint, save_checkpoint
 from depthkit.train.plot import save_line_chart
 from depthkit.train.sevae import TrainingError
 
-__all__ = ["CPNTrainConfig", "train_cpn", "step_metrics", "roc_auc", "load_cpn", "latent_datapoints"]
+__all__ = ["CPNTrainConfig", "image_datapoints", "latent_datapoints", "load_cpn", "roc_auc", "step_metrics",
+           "train_cpn"]
 
 
 @dataclass(frozen=True)
 class CPNTrainConfig:
     store: str
     datapoints: str
-    vae: str
+    vae: str | None
     out: str
     epochs: int = 30
     batch: int = 64
@@ -47,6 +48,8 @@ class CPNTrainConfig:
     val: float = 0.2
     seed: int = 0
     resume: bool = False
+    end_to_end: bool = False  # the ORACLE baseline: ResNet-8 on the depth image instead of the latent
+    size: str | None = None  # end-to-end input size, e.g. "135x240"; default the store's
 
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> CPNTrainConfig:
@@ -104,6 +107,57 @@ def latent_datapoints(store_path: str, datapoints: str, vae: str) -> dict[str, n
             "episode_key": key}
 
 
+def image_datapoints(store_path: str, datapoints: str, size: tuple[int, int] | None) -> dict[str, np.ndarray]:
+    """d with images: every referenced episode frame once, normalised, at `size`; rows index them."""
+    from depthkit.data.normalize import normalize_depth
+    from depthkit.train.data import resize_batch
+
+    store = open_store(store_path)
+    dp, attrs = load_datapoints(store, datapoints)
+    meta = store.meta
+    size = size or (meta.height, meta.width)
+    keys = dp.episode.astype(np.int64) * 10_000_000 + dp.frame
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    images = np.zeros((len(uniq), 1, *size), np.float16)
+    for e in np.unique(uniq // 10_000_000):
+        shard = store.shard(attrs["shards"][int(e)], fmt.EPISODES)
+        sel = np.flatnonzero(uniq // 10_000_000 == e)
+        frames = uniq[sel] % 10_000_000
+        for k in range(0, len(sel), 256):
+            part = frames[k : k + 256]
+            raw = {n: np.stack([np.asarray(shard.array(n)[int(f)]) for f in part]) for n in ("depth", "valid")}
+            d = torch.from_numpy(normalize_depth(raw["depth"], raw["valid"], meta.depth_unit_m, meta.max_depth_m))
+            v = torch.from_numpy(raw["valid"])
+            d, _, _ = resize_batch(d[:, None], v[:, None], torch.ones_like(d[:, None]), size)
+            images[sel[k : k + 256]] = d.numpy().astype(np.float16)
+    episodes = [np.asarray(store.shard(sid, fmt.EPISODES).array("episode")[:]) for sid in attrs["shards"]]
+    key = np.array([e * 100_000 + episodes[e][fr] for e, fr in zip(dp.episode, dp.frame, strict=True)])
+    return {"images": images, "image_index": inverse.astype(np.int64), "flipped": dp.flipped, "state": dp.state,
+            "actions": dp.actions, "labels": dp.labels, "episode_key": key}
+
+
+class _Inputs:
+    """The first CPN input of a batch: latents, or images (mirrored where the datapoint is flipped)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.end_to_end = "images" in arrays
+        if self.end_to_end:
+            self.images = torch.from_numpy(arrays["images"])
+            self.index = torch.from_numpy(arrays["image_index"])
+            self.flipped = torch.from_numpy(arrays["flipped"].astype(bool))
+        else:
+            self.latent = torch.from_numpy(arrays["latent"]).float()
+
+    def __call__(self, rows: torch.Tensor) -> torch.Tensor:
+        if not self.end_to_end:
+            return self.latent[rows]
+        img = self.images[self.index[rows]].float()
+        flip = self.flipped[rows]
+        if flip.any():
+            img[flip] = torch.flip(img[flip], dims=(-1,))
+        return img
+
+
 def _split(keys: np.ndarray, val: float, seed: int) -> np.ndarray:
     """True for validation rows: whole episodes by a seeded hash."""
     uniq = np.unique(keys)
@@ -115,20 +169,30 @@ def _split(keys: np.ndarray, val: float, seed: int) -> np.ndarray:
     return np.array([is_val[int(k)] for k in keys])
 
 
-def load_cpn(checkpoint: str | Path) -> tuple[CPN, dict[str, Any]]:
+def _make_model(end_to_end: bool, size: tuple[int, int] | None, model_config: dict[str, Any]) -> torch.nn.Module:
+    if end_to_end:
+        assert size is not None
+        return EndToEndCPN(size[0], size[1], CPNConfig(**model_config))
+    return CPN(CPNConfig(**model_config))
+
+
+def load_cpn(checkpoint: str | Path) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """The CPN (or end-to-end baseline) of a checkpoint, in eval mode, and its saved state."""
     state = load_checkpoint(checkpoint, kind="cpn")
-    model = CPN(CPNConfig(**state["model_config"]))
+    size = tuple(state["input_size"]) if state.get("input_size") else None
+    model = _make_model(bool(state.get("end_to_end")), size, state["model_config"])  # type: ignore[arg-type]
     model.load_state_dict(state["model"])
     return model.eval(), state
 
 
-def _predict(model: CPN, data: dict[str, torch.Tensor], idx: np.ndarray, batch: int) -> np.ndarray:
+def _predict(model: torch.nn.Module, inputs: _Inputs, data: dict[str, torch.Tensor], idx: np.ndarray,
+             chunk: int) -> np.ndarray:
     model.eval()
     out = []
     with torch.no_grad():
-        for k in range(0, len(idx), 4096):
-            b = torch.from_numpy(idx[k : k + 4096])
-            out.append(torch.sigmoid(model(data["latent"][b], data["state"][b], data["actions"][b])).numpy())
+        for k in range(0, len(idx), chunk):
+            b = torch.from_numpy(idx[k : k + chunk])
+            out.append(torch.sigmoid(model(inputs(b), data["state"][b], data["actions"][b])).numpy())
     model.train()
     return np.concatenate(out) if out else np.zeros((0, data["labels"].shape[1]))
 
@@ -138,14 +202,27 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
     say = say or (lambda _m: None)
     run = Path(config.out)
     validate(asdict(config), "cpn-config.schema.json", None, str(run / "config.json"))
-    arrays = latent_datapoints(config.store, config.datapoints, config.vae)
+    size: tuple[int, int] | None = None
+    if config.end_to_end:
+        from depthkit.models.sevae import parse_size
+
+        size = parse_size(config.size) if config.size else None
+        arrays = image_datapoints(config.store, config.datapoints, size)
+        size = tuple(arrays["images"].shape[-2:])  # type: ignore[assignment]
+        model_config: dict[str, Any] = CPNConfig().to_dict()
+    else:
+        if not config.vae:
+            raise TrainingError(f"{run}: --vae CKPT is needed (or --end-to-end for the baseline)")
+        arrays = latent_datapoints(config.store, config.datapoints, config.vae)
+        model_config = CPNConfig(latent=arrays["latent"].shape[1]).to_dict()
     is_val = _split(arrays["episode_key"], config.val, config.seed)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     if len(train_idx) == 0:
         raise TrainingError(f"{config.store}: datapoints {config.datapoints!r} leave nothing to train on")
-    data = {k: torch.from_numpy(np.ascontiguousarray(v)).float() for k, v in arrays.items() if k != "episode_key"}
+    inputs = _Inputs(arrays)
+    data = {k: torch.from_numpy(np.ascontiguousarray(arrays[k])).float() for k in ("state", "actions", "labels")}
     torch.manual_seed(config.seed)
-    model = CPN(CPNConfig(latent=data["latent"].shape[1]))
+    model = _make_model(config.end_to_end, size, model_config)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     metrics: list[dict[str, float]] = []
     start_epoch = 0
@@ -170,7 +247,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
             total = 0.0
             for k in range(0, len(order), config.batch):
                 b = torch.from_numpy(order[k : k + config.batch])
-                loss = cpn_loss(model(data["latent"][b], data["state"][b], data["actions"][b]), data["labels"][b])
+                loss = cpn_loss(model(inputs(b), data["state"][b], data["actions"][b]), data["labels"][b])
                 if not torch.isfinite(loss):
                     raise TrainingError(f"{run}: loss became {float(loss)} at epoch {epoch + 1}; "
                                         f"the last good checkpoint is {last}")
@@ -180,20 +257,19 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
                 total += float(loss) * len(b)
             row: dict[str, float] = {"epoch": epoch + 1, "train_bce": total / len(order)}
             if len(val_idx):
-                probs = _predict(model, data, val_idx, config.batch)
+                probs = _predict(model, inputs, data, val_idx, 256 if config.end_to_end else 4096)
                 labels = arrays["labels"][val_idx]
                 per = step_metrics(probs, labels)
                 const = step_metrics(np.full_like(probs, base_rate), labels)["bce"]
-                row |= {"val_bce": float(np.mean(per["bce"])), "val_auc_min": float(np.nanmin(per["auc"]))
-                        if not all(math.isnan(a) for a in per["auc"]) else math.nan,
-                        "val_f1": float(np.nanmean(per["f1"])) if not all(math.isnan(f) for f in per["f1"]) else math.nan,
-                        "base_rate_bce": float(np.mean(const))}
+                row |= {"val_bce": float(np.mean(per["bce"])), "val_auc_min": _nan_safe(np.nanmin, per["auc"]),
+                        "val_f1": _nan_safe(np.nanmean, per["f1"]), "base_rate_bce": float(np.mean(const))}
                 save_line_chart(run / "val_steps.png", {k: per[k] for k in ("bce", "precision", "recall", "f1", "auc")},
                                 x=list(range(1, labels.shape[1] + 1)), xlabel="horizon step",
                                 title=f"validation per step, epoch {epoch + 1}")
                 (run / "val_steps.json").write_text(json.dumps(per))
             metrics.append(row)
-            state = {"epoch": epoch + 1, "config": asdict(config), "model_config": model.config.to_dict(),
+            state = {"epoch": epoch + 1, "config": asdict(config), "model_config": model_config,
+                     "end_to_end": config.end_to_end, "input_size": list(size) if size else None,
                      "model": model.state_dict(), "optimizer": opt.state_dict(), "metrics": metrics,
                      "torch_rng": torch.get_rng_state()}
             save_checkpoint(last, state, kind="cpn")
@@ -206,6 +282,11 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
     say(f"run {run}: {len(metrics)} epochs; " + ", ".join(f"{k} {v:.4g}" for k, v in metrics[-1].items()
                                                          if k != "epoch"))
     return run
+
+
+def _nan_safe(reduce: Callable[[np.ndarray], Any], values: list[float]) -> float:
+    arr = np.asarray(values, np.float64)
+    return float(reduce(arr)) if np.isfinite(arr).any() else math.nan
 
 
 def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:

@@ -234,11 +234,11 @@ def _evaluate(model: nn.Module, loader: Any, size: tuple[int, int], device: torc
             n = x.shape[0]
             sums = [sums[0] + float(terms.total) * n, sums[1] + float(terms.recon) * n,
                     sums[2] + float(terms.kl) * n, sums[3] + n]
-    total, recon, kl, n = _reduce_sums(sums, device, distributed)
+    total, recon, kl, count = _reduce_sums(sums, device, distributed)
     model.train()
-    if n == 0:
+    if count == 0:
         return math.nan, math.nan, math.nan
-    return total / n, recon / n, kl / n
+    return total / count, recon / count, kl / count
 
 
 def train_sevae(config: SeVAEConfig, say: Callable[[str], None] | None = None) -> TrainResult:
@@ -268,6 +268,8 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
     device = _device(local_rank)
     size = parse_size(config.size or "")
     is_main = rank == 0
+    if not is_main:
+        say = _silent
 
     torch.manual_seed(config.seed)
     model = SeVAE(*size).to(device)
@@ -293,10 +295,12 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
     train_ds = StoreDataset(config.store, config.split, "train", flip=True)
     train_loader = make_loader(train_ds, batch_size=config.batch, workers=config.workers, shuffle=True,
                                seed=config.seed, distributed=distributed)
-    try:
-        val_ds: StoreDataset | None = StoreDataset(config.store, config.split, "val", flip=False)
-    except DataError:
-        val_ds = None
+    val_ds: StoreDataset | None = None
+    if config.split is not None:  # without a split every frame is a training frame
+        try:
+            val_ds = StoreDataset(config.store, config.split, "val", flip=False)
+        except DataError:
+            val_ds = None
     val_loader = None if val_ds is None else make_loader(
         val_ds, batch_size=config.batch, workers=0, shuffle=False, seed=config.seed, distributed=distributed)
     show_ds = val_ds if val_ds is not None else StoreDataset(config.store, config.split, "train", flip=False)
@@ -330,11 +334,12 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
                 fps = sums[3] * world / max(time.perf_counter() - t0, 1e-9)
                 progress.update(task, advance=1, rate=f"loss {sums[0] / sums[3]:.1f} · {fps:.0f} frames/s")
             seconds = time.perf_counter() - t0
-            total, recon, kl, n = _reduce_sums(sums, device, distributed)
+            total, recon, kl, count = _reduce_sums(sums, device, distributed)
             v_total, v_recon, v_kl = (math.nan, math.nan, math.nan) if val_loader is None else _evaluate(
                 net, val_loader, size, device, config.beta, config.vanilla, distributed)
-            row = {"epoch": float(epoch + 1), "train_loss": total / n, "train_recon": recon / n, "train_kl": kl / n,
-                   "val_loss": v_total, "val_recon": v_recon, "val_kl": v_kl, "frames_per_s": n / seconds,
+            row = {"epoch": float(epoch + 1), "train_loss": total / count, "train_recon": recon / count,
+                   "train_kl": kl / count, "val_loss": v_total, "val_recon": v_recon, "val_kl": v_kl,
+                   "frames_per_s": count / seconds,
                    "seconds": seconds, "lr": config.lr}
             metrics.append(row)
             if is_main:
@@ -345,6 +350,10 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
                 say(f"epoch {epoch + 1}/{config.epochs}: loss {row['train_loss']:.2f} (recon {row['train_recon']:.2f},"
                     f" kl {row['train_kl']:.2f}), val {v_total:.2f}, {row['frames_per_s']:.0f} frames/s")
     return TrainResult(run=run, checkpoint=last, epochs=config.epochs, metrics=metrics)
+
+
+def _silent(_message: str) -> None:
+    return None
 
 
 def _nan_message(run: Path, last: Path, metrics: list[dict[str, float]], value: float, epoch: int, step: int) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 
 from depthkit.sim.collision import CollisionModel
 from depthkit.sim.poisson import poisson_disc
@@ -106,7 +106,8 @@ def test_signed_distance_is_exact(shape: Box | Cylinder | Sphere | Convex) -> No
     pts = c + np.random.default_rng(0).uniform(-1.0, 1.0, size=(400, 3)) * (r + 1.0)
     sdf = shape.signed_distance(pts)
     nearest = cKDTree(surface).query(pts)[0]
-    inside = Delaunay(np.asarray(mesh.vertices)).find_simplex(pts) >= 0  # every shape here is convex
+    hull = ConvexHull(np.asarray(mesh.vertices))  # every shape here is convex
+    inside = (pts @ hull.equations[:, :3].T + hull.equations[:, 3]).max(axis=1) <= 0
     clear = np.abs(sdf) > 0.01
     assert np.array_equal((sdf < 0)[clear], inside[clear]) and inside.any() and (~inside).any()
     assert np.allclose(np.abs(sdf), nearest, atol=0.02)  # the samples lie within ~1 cm of each other
@@ -127,5 +128,8 @@ def test_world_signed_distance_and_pose_clearance() -> None:
             assert np.allclose(r.T @ r, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
             assert abs(r[2, 2]) < np.sin(np.radians(30)) and r[2, 1] < -np.cos(np.radians(30))  # level-ish
     path = sample_poses(world, 12, np.random.default_rng(0), mode="path")
-    xs = np.array([p.matrix[0, 3] for p in path])
-    assert np.all(np.diff(xs) > 0) and xs[-1] > 30  # frames follow the flight down the course
+    eyes = np.array([p.matrix[:3, 3] for p in path])
+    times = np.array([p.time_s for p in path])
+    hops = np.linalg.norm(np.diff(eyes, axis=0), axis=1)
+    assert np.all(np.diff(times) > 0) and np.all(hops <= np.diff(times) + 1e-9)  # one flight at 1 m/s
+    assert eyes[-1, 0] - eyes[0, 0] > 15  # down the course

@@ -52,7 +52,7 @@ def test_train_then_compare_vanilla_and_sevae(tiny_store: Path, trained: TrainRe
     assert {r.group for r in res.rows} == {"simulated", "real"}
     assert all(r.pixels > 0 and r.mse >= 0 for r in res.rows)
     fig = cv2.imread(str(tmp_path / "ev" / "recon.png"))
-    assert fig.shape[1] > 4 * 240  # input, FFT, vanilla, seVAE per row
+    assert fig is not None and fig.shape[1] > 4 * 240  # input, FFT, vanilla, seVAE per row
     # the table's model numbers are those of the model's own reconstructions
     from depthkit.data import StoreDataset
     from depthkit.label.weights import WeightConfig

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import onnx
@@ -45,7 +46,7 @@ def test_encode_writes_each_frames_mu(tiny_store: Path, trained: TrainResult, tm
         ds = StoreDataset(store, None, shard_ids=[sid])
         x = torch.stack([ds[i]["depth"] for i in range(len(ds))])
         np.testing.assert_allclose(lat, model.encode(x).detach().numpy(), atol=1e-5)
-        attrs = dict(st.shard(sid).array(LATENT_ARRAY).attrs)["depthkit"]
+        attrs: Any = dict(st.shard(sid).array(LATENT_ARRAY).attrs)["depthkit"]
         assert attrs["model"] == "sevae" and attrs["size"] == "135x240"
         assert st.shard(sid).has("depth") and st.shard(sid).has("instances")
     # encoding again replaces the latents

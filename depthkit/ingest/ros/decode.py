@@ -250,7 +250,7 @@ def decode_rvl(data: bytes | memoryview, n_pixels: int) -> np.ndarray:
     out = np.zeros(n_pixels, dtype=np.uint16)
     if delta_chunks:
         positive = np.concatenate(delta_chunks)
-        delta = (positive >> 1) ^ (positive & 1)
+        delta = (positive >> 1) ^ -(positive & 1)
         out[np.concatenate(nz_index)] = (np.cumsum(delta) & 0xFFFF).astype(np.uint16)
     return out
 

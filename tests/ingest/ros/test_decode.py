@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import struct
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -47,13 +48,13 @@ def test_compressed_depth_format_without_method_means_png() -> None:
 
 
 @pytest.mark.parametrize("version", [1, 2])
-def test_image_parse_with_trailing_depth_units_and_big_endian(version: int) -> None:
-    ts = enc.typestore_for(version)  # type: ignore[arg-type]
+def test_image_parse_with_trailing_depth_units_and_big_endian(version: Literal[1, 2]) -> None:
+    ts = enc.typestore_for(version)
     px = np.array([[1, 2, 3], [400, 500, 65535]], dtype=np.uint16)
-    msg = enc.image_msg(ts, version, 5_000_000_123, px, "16UC1")  # type: ignore[arg-type]
+    msg = enc.image_msg(ts, version, 5_000_000_123, px, "16UC1")
     image = "sensor_msgs/msg/Image"
     raw = bytes(ts.serialize_ros1(msg, image) if version == 1 else ts.serialize_cdr(msg, image))
-    ser = "ros1" if version == 1 else "cdr"
+    ser: Literal["ros1", "cdr"] = "ros1" if version == 1 else "cdr"
     img = dec.parse_image(raw, ser)
     assert img.stamp_ns == 5_000_000_123 and img.depth_units is None
     assert np.array_equal(dec.depth_raw(img), px)

@@ -124,8 +124,9 @@ def test_realsense_v249_trailing_depth_units_per_frame(tmp_path: Path) -> None:
 def test_depth_units_option_and_flag(tmp_path: Path, storage: str) -> None:
     raw = as_units(depth_metres(2), 0.001)
     half = [r // 2 for r in raw]
+    name = "rs.bag" if storage == "ros1" else "rs"
     rec = write_recording(
-        tmp_path / "rs", half, layout="realsense", storage=storage, depth_units_m=0.002, intrinsics=K  # type: ignore[arg-type]
+        tmp_path / name, half, layout="realsense", storage=storage, depth_units_m=0.002, intrinsics=K  # type: ignore[arg-type]
     )
     store = small_store(tmp_path / "s.zarr")
     result = ingest_recording(store, rec)
@@ -245,9 +246,11 @@ def test_demo_recording_ingests(tmp_path: Path) -> None:
     assert result.color_frames == 6
 
 
-def test_copy_is_ingested_again_only_with_a_different_hash(tmp_path: Path) -> None:
+def test_a_copy_under_another_name_is_skipped(tmp_path: Path) -> None:
     rec = write_recording(tmp_path / "r.bag", as_units(depth_metres(1), 0.001), intrinsics=K)
     store = small_store(tmp_path / "s.zarr")
     ingest_recording(store, rec)
     shutil.copy(rec, tmp_path / "copy.bag")
+    before = tree_digest(tmp_path / "s.zarr")
     assert ingest_recording(store, tmp_path / "copy.bag").skipped
+    assert tree_digest(tmp_path / "s.zarr") == before

@@ -1,0 +1,144 @@
+"""The main pass over a recording: decoded depth fitted to the store size, with its colour."""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthkit.geometry import fit_depth, fit_image
+from depthkit.ingest.errors import IngestError
+from depthkit.ingest.ros import decode as dec
+from depthkit.ingest.ros.options import IngestOptions
+from depthkit.ingest.ros.plan import Plan, stamp_or_log_time
+from depthkit.ingest.ros.reader import Recording
+from depthkit.ingest.ros.topics import IMAGE, Streams
+from depthkit.store import Store
+
+__all__ = ["Frame", "FramePass", "decode_color", "decode_depth"]
+
+def decode_depth(
+    raw: bytes | memoryview, msgtype: str, serialization: Any
+) -> tuple[int, np.ndarray, str, float | None]:
+    if msgtype == IMAGE:
+        img = dec.parse_image(raw, serialization)
+        return img.stamp_ns, dec.depth_raw(img), img.encoding, img.depth_units
+    cmsg = dec.parse_compressed(raw, serialization)
+    arr, encoding = dec.decode_compressed_depth(cmsg)
+    return cmsg.stamp_ns, arr, encoding, None
+
+
+def decode_color(raw: bytes | memoryview, msgtype: str, serialization: Any) -> np.ndarray:
+    if msgtype == IMAGE:
+        return dec.color_rgb(dec.parse_image(raw, serialization))
+    return dec.decode_compressed_color(dec.parse_compressed(raw, serialization))
+
+
+@dataclass
+class Frame:
+    index: int
+    stamp_ns: int
+    depth_m: np.ndarray
+    color_index: int | None
+
+
+class FramePass:
+    """State of one recording's main pass."""
+
+    def __init__(self, store: Store, path: Path, rec: Recording, streams: Streams, opts: IngestOptions) -> None:
+        self.store = store
+        self.path = path
+        self.rec = rec
+        self.streams = streams
+        self.opts = opts
+        self.hw = (store.meta.height, store.meta.width)
+        self.size: tuple[int, int] | None = None
+        self.color_size: tuple[int, int] | None = None
+        self.encoding: str | None = None
+        self.units_seen: set[float] = set()
+
+    def frames(self, plan: Plan, units: float) -> Iterator[tuple[Frame, np.ndarray | None]]:
+        """Fitted frames in order, each with its fitted colour (or None)."""
+        depth_t = self.streams.depth
+        color_t = self.streams.color if plan.color_of else None
+        wanted = set(plan.selected)
+        last_use: dict[int, int] = {}
+        for i in plan.selected:
+            if i in plan.color_of:
+                last_use[plan.color_of[i]] = i
+        cache: dict[int, np.ndarray] = {}
+        pending: deque[Frame] = deque()
+        di = ci = 0
+        stop = plan.selected[-1] if plan.selected else -1
+        topics = [depth_t.topic] + ([color_t.topic] if color_t else [])
+        for topic, log_ns, raw in self.rec.messages(topics):
+            if topic == depth_t.topic:
+                i, di = di, di + 1
+                if i in wanted:
+                    pending.append(self._depth(i, raw, log_ns, units, plan.color_of.get(i)))
+            else:
+                j, ci = ci, ci + 1
+                if j in last_use:
+                    cache[j] = self._color(j, raw)
+            while pending and (pending[0].color_index is None or pending[0].color_index in cache):
+                yield self._pop(pending, cache, last_use, self.hw)
+            if di > stop and not pending:
+                return
+        while pending:
+            yield self._pop(pending, cache, last_use, self.hw)
+
+    @staticmethod
+    def _pop(
+        pending: deque[Frame], cache: dict[int, np.ndarray], last_use: dict[int, int], hw: tuple[int, int]
+    ) -> tuple[Frame, np.ndarray | None]:
+        frame = pending.popleft()
+        if frame.color_index is None:
+            return frame, np.zeros((*hw, 3), np.uint8) if last_use else None
+        color = cache.get(frame.color_index)
+        if last_use.get(frame.color_index) == frame.index:
+            cache.pop(frame.color_index, None)
+        return frame, color if color is not None else np.zeros((*hw, 3), np.uint8)
+
+    def _depth(self, i: int, raw: bytes | memoryview, log_ns: int, units: float, color: int | None) -> Frame:
+        topic = self.streams.depth.topic
+        try:
+            stamp, arr, encoding, frame_units = decode_depth(raw, self.streams.depth.msgtype, self.rec.serialization)
+        except dec.DecodeError as exc:
+            raise IngestError(f"{self.path}: {topic} frame {i}: {exc}") from None
+        size = (int(arr.shape[0]), int(arr.shape[1]))
+        if self.size is None:
+            self.size, self.encoding = size, encoding
+        elif size != self.size:
+            raise IngestError(
+                f"{self.path}: {topic} frame {i} is {size[1]}x{size[0]}, earlier frames are "
+                f"{self.size[1]}x{self.size[0]} (size changes mid-recording)"
+            )
+        fitted = fit_depth(arr, self.hw, fit=self.opts.fit)
+        if arr.dtype == np.uint16:
+            per_frame = self.opts.depth_units_m is None and frame_units is not None and frame_units > 0
+            u = frame_units if per_frame and frame_units is not None else units
+            self.units_seen.add(round(u, 12))
+            depth_m = np.multiply(fitted, np.float32(u), dtype=np.float32)
+        else:
+            depth_m = fitted.astype(np.float32, copy=False)
+        return Frame(i, stamp_or_log_time(stamp, log_ns), depth_m, color)
+
+    def _color(self, j: int, raw: bytes | memoryview) -> np.ndarray:
+        assert self.streams.color is not None
+        try:
+            rgb = decode_color(raw, self.streams.color.msgtype, self.rec.serialization)
+        except dec.DecodeError as exc:
+            raise IngestError(f"{self.path}: {self.streams.color.topic} frame {j}: {exc}") from None
+        size = (int(rgb.shape[0]), int(rgb.shape[1]))
+        if self.color_size is None:
+            self.color_size = size
+        elif size != self.color_size:
+            raise IngestError(
+                f"{self.path}: {self.streams.color.topic} frame {j} is {size[1]}x{size[0]}, earlier frames are "
+                f"{self.color_size[1]}x{self.color_size[0]} (size changes mid-recording)"
+            )
+        return np.ascontiguousarray(fit_image(rgb, self.hw, fit=self.opts.fit))

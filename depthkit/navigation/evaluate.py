@@ -1,0 +1,225 @@
+"""`depthkit eval nav`: success rates of methods over presets, as the paper's Table II.
+
+Each run gets a fresh world (three 50 m sections) and a random start (position across the
+course, heading); every method flies the same worlds from the same starts. Runs go to
+worker processes (each with its own offscreen renderer). Results: ``table.md`` and
+``table.csv`` (success % per preset and method, collisions per section, mean speed, path
+length, decisions/s), ``runs.jsonl`` and a top-down PNG per run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing as mp
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthkit.episodes.dynamics import RobotState
+from depthkit.navigation.run import SECTION_NAMES, NavConfig, RunResult, fly_course
+from depthkit.progress import make_progress
+
+__all__ = ["Method", "NavJob", "evaluate_nav", "start_state", "learned_scorer_factory"]
+
+
+@dataclass(frozen=True)
+class Method:
+    """A planner's scorer: seVAE + CPN (`vae` set), the end-to-end CPN (`vae` None), or a
+    geometry oracle (``cpn="oracle"``, for checking the harness)."""
+
+    name: str
+    cpn: str
+    vae: str | None = None
+
+
+@dataclass(frozen=True)
+class NavJob:
+    preset: str
+    run: int
+    seed: int
+    method: Method
+    config: NavConfig
+    width: int
+    height: int
+    max_depth_m: float
+    sensor_noise: bool
+
+
+def start_state(world: Any, cfg: NavConfig, rng: np.random.Generator) -> RobotState:
+    """A collision-free start at the beginning of the course, random across it, random heading."""
+    for _ in range(200):
+        p = np.array([1.5, rng.uniform(*cfg.start_y_m), cfg.height_m])
+        if world.signed_distance(p[None])[0] > cfg.robot.radius + 0.5:
+            return RobotState(position=p, yaw=float(np.radians(rng.uniform(-1, 1) * cfg.start_heading_deg)))
+    return RobotState(position=np.array([1.5, 0.0, cfg.height_m]))
+
+
+def learned_scorer_factory(method: Method, max_depth_m: float, sensor_noise: bool,
+                           fx: float) -> Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any]:
+    """Loads the models once; returns make_scorer(pose_fn, depth) for `fly_course`."""
+    import torch
+
+    from depthkit.data.normalize import normalize_depth
+    from depthkit.navigation.scorers import geometry_scorer
+    from depthkit.planning.planner import cpn_scorer
+    from depthkit.sim.noise import apply_sensor_noise
+    from depthkit.train.cpn import load_cpn
+    from depthkit.train.data import resize_batch
+
+    if method.cpn == "oracle":
+        raise ValueError("the geometry oracle needs the world: use oracle_factory")
+    cpn, state = load_cpn(method.cpn)
+    encoder = None
+    if method.vae is not None:
+        from depthkit.train.sevae import load_model
+
+        encoder, _ = load_model(method.vae)
+        size = encoder.size
+    else:
+        size = tuple(state["input_size"])
+    rng = np.random.default_rng(0)
+
+    def make(pose: Callable[[], tuple[np.ndarray, float]], depth_m: np.ndarray) -> Any:
+        valid = depth_m > 0
+        if sensor_noise:
+            depth_m, valid = apply_sensor_noise(depth_m, np.zeros(depth_m.shape, np.uint16), fx, [], rng, max_depth_m)
+        units = np.round(depth_m * 1000).astype(np.uint16)
+        x = torch.from_numpy(normalize_depth(units, valid & (depth_m <= max_depth_m), 0.001, max_depth_m))[None, None]
+        v = torch.from_numpy(valid)[None, None]
+        x, _, _ = resize_batch(x, v, torch.ones_like(x), size)  # type: ignore[arg-type]
+        with torch.no_grad():
+            latent = encoder.encode(x)[0] if encoder is not None else cpn.image_features(x)[0]  # type: ignore[operator]
+        return cpn_scorer(cpn, latent)
+
+    _ = geometry_scorer
+    return make
+
+
+def _run_job(job: NavJob) -> dict[str, Any]:
+    from depthkit.geometry import Intrinsics
+    from depthkit.navigation.scorers import geometry_scorer
+    from depthkit.sim.render import Renderer
+    from depthkit.sim.world import generate_world, preset_config
+
+    world = generate_world(preset_config(job.preset, seed=job.seed * 1000 + job.run),
+                           name=f"{job.preset}-{job.seed}-{job.run}")
+    rng = np.random.default_rng([job.seed, job.run])
+    start = start_state(world, job.config, rng)
+    intr = Intrinsics.from_fov(job.width, job.height, 87.0)
+    renderer = Renderer(job.width, job.height, intr, job.max_depth_m)
+    try:
+        if job.method.cpn == "oracle":
+            def make(pose: Callable[[], tuple[np.ndarray, float]], depth: np.ndarray) -> Any:
+                return geometry_scorer(world, pose, job.config.robot.radius, job.config.timing.action_dt)
+        else:
+            make = learned_scorer_factory(job.method, job.max_depth_m, job.sensor_noise, intr.fx)
+        result = fly_course(world, make, lambda p: renderer.render(world, p), job.config, start)
+    finally:
+        renderer.close()
+    return {"preset": job.preset, "run": job.run, "method": job.method.name, **result.summary(),
+            "trajectory": result.trajectory.tolist(), "world_seed": job.seed * 1000 + job.run}
+
+
+def _picture(out: Path, row: dict[str, Any], config: NavConfig) -> None:
+    from depthkit import viz
+    from depthkit.episodes.plot import draw_track, top_down
+    from depthkit.sim.world import generate_world, preset_config
+
+    world = generate_world(preset_config(row["preset"], seed=row["world_seed"]))
+    traj = np.asarray(row["trajectory"])
+    lo_y, hi_y = min(-10.0, traj[:, 1].min() - 5), max(10.0, traj[:, 1].max() + 5)
+    img, affine = top_down(world, config.height_m, px_per_m=6, bounds=((0.0, lo_y), (world.bounds[1][0], hi_y)))
+    crash = np.asarray(row["collision_point"][:2]) if row["collision_point"] else None
+    draw_track(img, affine, traj[:, :2], (30, 90, 220), crash)
+    for k in range(1, 3):  # section borders
+        x = int(k * config.section_length_m * 6)
+        img[:, x] = (150, 150, 150)
+    text = f"{row['method']} {row['preset']} run {row['run']}: {row['outcome']}"
+    viz.save_png(out, viz.label_tile(img, text))
+
+
+def evaluate_nav(
+    methods: list[Method],
+    presets: list[str],
+    *,
+    runs: int = 20,
+    config: NavConfig | None = None,
+    seed: int = 0,
+    out: str | Path = "nav-eval",
+    width: int = 480,
+    height: int = 270,
+    max_depth_m: float = 10.0,
+    sensor_noise: bool = False,
+    workers: int = 1,
+) -> list[dict[str, Any]]:
+    """Fly every method `runs` times per preset; writes the table and pictures to `out`."""
+    cfg = config or NavConfig()
+    out = Path(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    jobs = [NavJob(p, r, seed, m, cfg, width, height, max_depth_m, sensor_noise)
+            for p in presets for m in methods for r in range(runs)]
+    rows: list[dict[str, Any]] = []
+    with make_progress() as progress:
+        task = progress.add_task("nav runs", total=len(jobs), rate="")
+        if workers > 1:
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+                for row in pool.map(_run_job, jobs):
+                    rows.append(row)
+                    progress.advance(task)
+        else:
+            for job in jobs:
+                rows.append(_run_job(job))
+                progress.advance(task)
+    with open(out / "runs.jsonl", "w") as f:
+        for row in rows:
+            f.write(json.dumps({k: v for k, v in row.items() if k != "trajectory"}) + "\n")
+            _picture(out / "runs" / f"{row['method']}-{row['preset']}-{row['run']:03d}.png", row, cfg)
+    table = summarize(rows, [m.name for m in methods], presets)
+    write_table(out, table, [m.name for m in methods], presets)
+    return table
+
+
+def summarize(rows: list[dict[str, Any]], methods: list[str], presets: list[str]) -> list[dict[str, Any]]:
+    table = []
+    for p in presets:
+        for m in methods:
+            sel = [r for r in rows if r["preset"] == p and r["method"] == m]
+            if not sel:
+                continue
+            entry: dict[str, Any] = {"preset": p, "method": m, "runs": len(sel),
+                                     "success_pct": 100.0 * sum(r["success"] for r in sel) / len(sel)}
+            for s in SECTION_NAMES:
+                entry[f"collisions_{s}"] = sum(r["collision_section"] == s for r in sel)
+            entry["timeouts"] = sum(r["outcome"] == "timeout" for r in sel)
+            entry["mean_speed"] = float(np.mean([r["mean_speed"] for r in sel]))
+            entry["path_length_m"] = float(np.mean([r["path_length_m"] for r in sel]))
+            entry["decisions_per_s"] = float(np.mean([r["decisions_per_s"] for r in sel]))
+            table.append(entry)
+    return table
+
+
+def write_table(out: Path, table: list[dict[str, Any]], methods: list[str], presets: list[str]) -> None:
+    if table:
+        with open(out / "table.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
+    lines = ["| method | " + " | ".join(presets) + " |", "|---|" + "---|" * len(presets)]
+    for m in methods:
+        cells = []
+        for p in presets:
+            e = next((t for t in table if t["method"] == m and t["preset"] == p), None)
+            cells.append(f"{e['success_pct']:.0f} %" if e else "-")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", "| preset | method | runs | success % | coll. large | coll. mixed | coll. thin | timeouts | "
+              "mean speed m/s | path m | decisions/s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for e in table:
+        lines.append(f"| {e['preset']} | {e['method']} | {e['runs']} | {e['success_pct']:.0f} | "
+                     f"{e['collisions_large']} | {e['collisions_mixed']} | {e['collisions_thin']} | {e['timeouts']} | "
+                     f"{e['mean_speed']:.2f} | {e['path_length_m']:.1f} | {e['decisions_per_s']:.1f} |")
+    (out / "table.md").write_text("\n".join(lines) + "\n")

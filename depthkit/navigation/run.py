@@ -1,0 +1,133 @@
+"""One closed-loop run: fly a course through a world with a planner until the end, a crash
+or the time limit.
+
+The course runs along +x from the start to ``start_x + distance``; the planner knows only
+the goal direction (+x), its partial state and what the camera sees: no map, no position.
+A decision is taken every action step (1/3 s) and its first action flown (receding
+horizon).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from depthkit.episodes.collect import collides
+from depthkit.episodes.dynamics import Robot, RobotConfig, RobotState, Timing
+from depthkit.planning.planner import Planner, PlannerConfig
+from depthkit.sim.poses import camera_matrix
+from depthkit.sim.world import World
+
+__all__ = ["SECTION_NAMES", "NavConfig", "RunResult", "fly_course"]
+
+SECTION_NAMES = ("large", "mixed", "thin")
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    distance_m: float = 150.0
+    speed: float = 1.0
+    time_factor: float = 2.5  # time limit = factor x distance / speed
+    height_m: float = 1.5
+    start_y_m: tuple[float, float] = (-15.0, 15.0)
+    start_heading_deg: float = 30.0
+    section_length_m: float = 50.0
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    timing: Timing = field(default_factory=Timing)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class RunResult:
+    success: bool
+    outcome: str  # "success", "collision" or "timeout"
+    collision_section: str | None
+    collision_point: list[float] | None
+    path_length_m: float
+    duration_s: float
+    mean_speed: float
+    decisions: int
+    decisions_per_s: float  # wall-clock planning rate
+    dead_ends: int
+    trajectory: np.ndarray  # (n, 3)
+
+    def summary(self) -> dict[str, Any]:
+        d = {k: v for k, v in asdict(self).items() if k != "trajectory"}
+        return d
+
+
+# scorer_factory(world, pose_fn) -> the planner's scorer for this run; render_fn(pose) -> (depth, ids)
+ScorerFactory = Callable[[Callable[[], tuple[np.ndarray, float]], Callable[[np.ndarray], np.ndarray]], Any]
+
+
+def fly_course(
+    world: World,
+    make_scorer: Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any],
+    render: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    cfg: NavConfig,
+    start: RobotState,
+    planner_config: PlannerConfig | None = None,
+) -> RunResult:
+    """Fly from `start` toward +x for `cfg.distance_m`.
+
+    `make_scorer(pose_fn, depth)` returns the scorer for one decision, given a function for
+    the robot's pose (only geometry oracles may use it) and the depth image just rendered.
+    """
+    robot = Robot(cfg.robot, cfg.timing)
+    pcfg = planner_config or PlannerConfig(speed=cfg.speed, horizon=cfg.timing.horizon)
+    state = start
+    goal_x = start.position[0] + cfg.distance_m
+    limit_s = cfg.time_factor * cfg.distance_m / max(cfg.speed, 1e-6)
+    trace = [state.position.copy()]
+    t_sim = 0.0
+    decisions = dead_ends = 0
+    wall = 0.0
+    outcome, hit_at = "timeout", None
+    while t_sim < limit_s:
+        depth, _ = render(camera_matrix(state.position, state.yaw, state.pitch, state.roll))
+        tick = time.perf_counter()
+        current = state
+        scorer = make_scorer(lambda: (current.position.copy(), current.yaw), depth)
+        decision = Planner(scorer, pcfg).decide(state.partial(), np.array([1.0, 0.0, 0.0]), state.yaw)
+        wall += time.perf_counter() - tick
+        decisions += 1
+        dead_ends += int(decision.dead_end)
+        path = robot.act(state, decision.action)
+        positions = np.stack([s.position for s in path])
+        hits = collides(world, positions[:: cfg.timing.substeps_per_frame], cfg.robot.radius)
+        t_sim += cfg.timing.action_dt
+        if hits.any():
+            hit_at = positions[:: cfg.timing.substeps_per_frame][int(np.argmax(hits))]
+            trace.append(hit_at)
+            outcome = "collision"
+            break
+        state = path[-1]
+        trace.append(state.position.copy())
+        if state.position[0] >= goal_x:
+            outcome = "success"
+            break
+    traj = np.stack(trace)
+    length = float(np.linalg.norm(np.diff(traj, axis=0), axis=1).sum())
+    section = None
+    if hit_at is not None:
+        k = int(np.clip(hit_at[0] // cfg.section_length_m, 0, len(SECTION_NAMES) - 1))
+        section = SECTION_NAMES[k]
+    return RunResult(
+        success=outcome == "success",
+        outcome=outcome,
+        collision_section=section,
+        collision_point=None if hit_at is None else [float(v) for v in hit_at],
+        path_length_m=length,
+        duration_s=t_sim,
+        mean_speed=length / t_sim if t_sim else 0.0,
+        decisions=decisions,
+        decisions_per_s=decisions / wall if wall else 0.0,
+        dead_ends=dead_ends,
+        trajectory=traj,
+    )

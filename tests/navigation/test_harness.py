@@ -1,0 +1,77 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from depthkit.episodes.dynamics import RobotState
+from depthkit.geometry import Intrinsics
+from depthkit.navigation import NavConfig, fly_course, geometry_scorer, ignore_obstacles_scorer
+from depthkit.sim.render import Renderer
+from depthkit.sim.shapes import Box
+from depthkit.sim.world import World, WorldConfig, WorldObject
+
+EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def gap_world() -> World:
+    """A wall across the course at x = 10 with a 3 m gap centred at y = 2."""
+    left = WorldObject(1, "wall", 0.3, False, (Box((10.15, 12.0, 3.0), EYE, (0.15, 8.5, 3.0)),))
+    right = WorldObject(2, "wall", 0.3, False, (Box((10.15, -8.0, 3.0), EYE, (0.15, 8.5, 3.0)),))
+    return World("gap", WorldConfig(), (left, right), ((-5.0, -20.0, 0.0), (40.0, 20.0, 6.0)))
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = Renderer(64, 36, Intrinsics.from_fov(64, 36, 87.0), 10.0)
+    yield r
+    r.close()
+
+
+def run(world, scorer_kind, renderer):
+    cfg = NavConfig(distance_m=20.0, speed=1.5)
+    start = RobotState(position=np.array([0.0, -2.0, 1.5]))
+
+    def make(pose, depth):
+        if scorer_kind == "oracle":
+            return geometry_scorer(world, pose, cfg.robot.radius, cfg.timing.action_dt)
+        return ignore_obstacles_scorer()
+
+    return fly_course(world, make, lambda p: renderer.render(world, p), cfg, start)
+
+
+def test_oracle_scorer_finds_the_gap(renderer) -> None:
+    result = run(gap_world(), "oracle", renderer)
+    assert result.success and result.outcome == "success"
+    crossing = result.trajectory[np.argmin(np.abs(result.trajectory[:, 0] - 10.15))]
+    assert 0.8 < crossing[1] < 3.2  # went through the gap
+    assert result.path_length_m > 20.0 and result.decisions > 0 and result.mean_speed > 0.5
+
+
+def test_scorer_ignoring_obstacles_hits_the_wall(renderer) -> None:
+    result = run(gap_world(), "blind", renderer)
+    assert not result.success and result.outcome == "collision"
+    assert result.collision_point is not None and 9.0 < result.collision_point[0] < 10.2
+    assert result.collision_section == "large"
+
+
+def test_runs_are_deterministic(renderer) -> None:
+    a = run(gap_world(), "oracle", renderer)
+    b = run(gap_world(), "oracle", renderer)
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+
+
+def test_evaluate_writes_table_and_pictures(tmp_path) -> None:
+    from depthkit.navigation.evaluate import Method, evaluate_nav
+
+    cfg = NavConfig(distance_m=4.0, speed=1.5)
+    table = evaluate_nav([Method("oracle", "oracle")], ["sparse"], runs=1, config=cfg, seed=1, out=tmp_path,
+                         width=64, height=36)
+    assert len(table) == 1 and table[0]["runs"] == 1
+    assert table[0]["success_pct"] in (0.0, 100.0)
+    assert (tmp_path / "table.md").read_text().startswith("| method | sparse |")
+    assert len(list((tmp_path / "runs").glob("*.png"))) == 1
+    again = evaluate_nav([Method("oracle", "oracle")], ["sparse"], runs=1, config=cfg, seed=1, out=tmp_path / "b",
+                         width=64, height=36)
+    wall_clock = "decisions_per_s"
+    assert [{k: v for k, v in t.items() if k != wall_clock} for t in again] == \
+        [{k: v for k, v in t.items() if k != wall_clock} for t in table]  # same seed, same runs
