@@ -59,11 +59,16 @@ def main() -> None:
 
     ours = Renderer(W, H, intr, MAX_DEPTH)
     ours.load(world)
+    uncut = Renderer(W, H, intr, MAX_DEPTH, cull=False)
+    uncut.load(world)
     base = pr.OffscreenRenderer(W, H)
     scene, cam_node, seg = baseline_scene(pr, world, intr)
 
     def run_ours() -> list[np.ndarray]:
         return [ours.render(world, p)[1] for p in poses]
+
+    def run_uncut() -> list[np.ndarray]:
+        return [uncut.render(world, p)[1] for p in poses]
 
     def run_base() -> list[np.ndarray]:
         out = []
@@ -76,24 +81,35 @@ def main() -> None:
         return out
 
     run_ours()
+    run_uncut()
     run_base()  # warm up: upload meshes, compile shaders
-    best_ours = best_base = float("inf")
+    best_ours = best_base = best_uncut = float("inf")
     ids_ours: list[np.ndarray] = []
     ids_base: list[np.ndarray] = []
+    ids_uncut: list[np.ndarray] = []
     for _ in range(args.rounds):
         t = time.perf_counter()
         ids_ours = run_ours()
         best_ours = min(best_ours, time.perf_counter() - t)
         t = time.perf_counter()
+        ids_uncut = run_uncut()
+        best_uncut = min(best_uncut, time.perf_counter() - t)
+        t = time.perf_counter()
         ids_base = run_base()
         best_base = min(best_base, time.perf_counter() - t)
-    agree = np.mean([np.mean(a == b) for a, b in zip(ids_ours, ids_base, strict=True)])
-    fps_ours, fps_base = len(poses) / best_ours, len(poses) / best_base
+    differ = sum(int((a != b).sum()) for a, b in zip(ids_ours, ids_base, strict=True))
+    agree = 1.0 - differ / (len(poses) * W * H)
+    same = all(np.array_equal(a, b) for a, b in zip(ids_ours, ids_uncut, strict=True))
+    fps_ours, fps_base, fps_uncut = len(poses) / best_ours, len(poses) / best_base, len(poses) / best_uncut
     print("\ndepth + ids, one pass                     frames/s   vs baseline")
     print(f"  pyrender, one node per object (SEG)     {fps_base:8.1f}   1.00x")
-    print(f"  depthkit merged tiles, flat, 1 sample   {fps_ours:8.1f}   {fps_ours / fps_base:5.2f}x")
-    print(f"\nids identical on {100 * agree:.3f} % of pixels (best of {args.rounds} rounds)")
+    print(f"  depthkit merged tiles, no culling       {fps_uncut:8.1f}   {fps_uncut / fps_base:5.2f}x")
+    print(f"  depthkit merged tiles, culled (default) {fps_ours:8.1f}   {fps_ours / fps_base:5.2f}x")
+    print(f"\nids equal to the baseline's on {100 * agree:.4f} % of pixels ({differ} differ); "
+          f"culling changes no pixel: {same}")
+    print(f"(best of {args.rounds} alternating rounds)")
     ours.close()
+    uncut.close()
     base.delete()
 
 

@@ -20,22 +20,29 @@ eval_app = typer.Typer(help="Evaluate trained models.", no_args_is_help=True)
 def sevae(
     store: Annotated[str, typer.Argument(help="Store path")],
     out: Annotated[Path, typer.Option(help="Run directory (config, metrics, pictures, checkpoints)")],
-    split: Annotated[str, typer.Option(help="Split name (see 'depthkit split')")] = "default",
-    epochs: Annotated[int, typer.Option(help="Epochs in total (with --resume: up to this many)")] = 40,
-    batch: Annotated[int, typer.Option(help="Frames per batch (per process under torchrun)")] = 64,
-    lr: Annotated[float, typer.Option(help="Adam learning rate")] = 1e-4,
-    beta: Annotated[float, typer.Option(help="KL weight beta (scaled by J/(H*W))")] = 1.0,
+    split: Annotated[str | None, typer.Option(help="Split name (see 'depthkit split')  [default: default]")] = None,
+    epochs: Annotated[int | None, typer.Option(help="Epochs in all (--resume: up to)  [default: 40]")] = None,
+    batch: Annotated[int | None, typer.Option(help="Frames per batch per process  [default: 64]")] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate  [default: 1e-4]")] = None,
+    beta: Annotated[float | None, typer.Option(help="KL weight beta, scaled by J/(H*W)  [default: 1]")] = None,
     vanilla: Annotated[bool, typer.Option("--vanilla", help="Unweighted loss (nu = 1): the vanilla VAE")] = False,
-    size: Annotated[str | None, typer.Option(help="Model input HxW, e.g. 135x240; default: the store's")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation, order and augmentation")] = 0,
-    workers: Annotated[int, typer.Option(help="DataLoader worker processes")] = 2,
+    size: Annotated[str | None, typer.Option(help="Model input HxW, e.g. 135x240  [default: the store's]")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of init, order, flips  [default: 0]")] = None,
+    workers: Annotated[int | None, typer.Option(help="DataLoader worker processes  [default: 2]")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from last.pt")] = False,
 ) -> None:
-    """Train the seVAE (or with --vanilla the vanilla VAE) on the train side of a split."""
-    from depthkit.train import SeVAEConfig, train_sevae
+    """Train the seVAE (or with --vanilla the vanilla VAE) on the train side of a split.
 
-    config = SeVAEConfig(store=store, out=str(out), split=split, epochs=epochs, batch=batch, lr=lr, beta=beta,
-                         vanilla=vanilla, size=size, seed=seed, workers=workers, resume=resume)
+    With --resume the run's own config.json supplies every option not given again."""
+    from depthkit.train import SeVAEConfig, resume_config, train_sevae
+
+    given = {"split": split, "epochs": epochs, "batch": batch, "lr": lr, "beta": beta, "size": size, "seed": seed,
+             "workers": workers}
+    changes: dict[str, object] = {k: v for k, v in given.items() if v is not None}
+    if vanilla:
+        changes["vanilla"] = True
+    config = (resume_config(out, store=store, **changes) if resume
+              else SeVAEConfig(store=store, out=str(out), **changes))  # type: ignore[arg-type]
     result = train_sevae(config, say=say)
     say(f"checkpoint: {result.checkpoint}")
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -124,6 +125,7 @@ def ingest_sim(
     existing = set(store.shard_ids())
     with renderer, make_progress() as progress:
         total = progress.add_task(f"sim {preset}", total=len(configs) * frames_per_world, rate="")
+        start, rendered = time.perf_counter(), 0
         for index, cfg in enumerate(configs):
             name = f"{preset}-{seed}-{index:03d}"
             full = {"generator": "depthkit.sim", "world": cfg.to_dict(), "render": {
@@ -156,6 +158,8 @@ def ingest_sim(
                         o = world.object(inst)
                         writer.add_object(frame, inst, pixels=pixels, width_m=o.width_m, thin=o.thin, label=o.label)
                     progress.advance(total)
+                    rendered += 1
+                    progress.update(total, rate=f"{rendered / (time.perf_counter() - start):.0f} frames/s")
                 writer.commit()
             done.append(shard_id)
             if on_shard is not None:

@@ -20,32 +20,41 @@ class CollisionModel:
 
     def __init__(self, shapes: Sequence[Shape], instances: Sequence[int], chunk: int = 512) -> None:
         self.chunk = chunk
-        groups: dict[str, list[int]] = {}
-        for i, s in enumerate(shapes):
-            groups.setdefault(s.kind, []).append(i)
-        inst = np.asarray(instances, dtype=np.int64)
-        boxes = [shapes[i] for i in groups.get("box", []) if isinstance(shapes[i], Box)]
-        self._box_c = np.array([b.center for b in boxes], dtype=np.float64).reshape(-1, 3)
-        self._box_r = np.array([b.rotation for b in boxes], dtype=np.float64).reshape(-1, 3, 3)
-        self._box_h = np.array([b.half for b in boxes], dtype=np.float64).reshape(-1, 3)
-        self._box_i = inst[groups.get("box", [])]
-        cyls = [shapes[i] for i in groups.get("cylinder", []) if isinstance(shapes[i], Cylinder)]
-        a = np.array([c.a for c in cyls], dtype=np.float64).reshape(-1, 3)
-        b = np.array([c.b for c in cyls], dtype=np.float64).reshape(-1, 3)
+        boxes: list[tuple[Box, int]] = []
+        cyls: list[tuple[Cylinder, int]] = []
+        sph: list[tuple[Sphere, int]] = []
+        hs: list[tuple[HalfSpace, int]] = []
+        self._convex: list[tuple[Convex, int]] = []
+        for s, i in zip(shapes, instances, strict=True):
+            if isinstance(s, Box):
+                boxes.append((s, i))
+            elif isinstance(s, Cylinder):
+                cyls.append((s, i))
+            elif isinstance(s, Sphere):
+                sph.append((s, i))
+            elif isinstance(s, HalfSpace):
+                hs.append((s, i))
+            elif isinstance(s, Convex):
+                self._convex.append((s, i))
+            else:
+                raise TypeError(f"no signed distance for {type(s).__name__}")
+        self._box_c = np.array([b.center for b, _ in boxes], dtype=np.float64).reshape(-1, 3)
+        self._box_r = np.array([b.rotation for b, _ in boxes], dtype=np.float64).reshape(-1, 3, 3)
+        self._box_h = np.array([b.half for b, _ in boxes], dtype=np.float64).reshape(-1, 3)
+        self._box_i = np.array([i for _, i in boxes], dtype=np.int64)
+        a = np.array([c.a for c, _ in cyls], dtype=np.float64).reshape(-1, 3)
+        b = np.array([c.b for c, _ in cyls], dtype=np.float64).reshape(-1, 3)
         self._cyl_a = a
         self._cyl_len = np.linalg.norm(b - a, axis=1)
         self._cyl_axis = (b - a) / np.maximum(self._cyl_len, 1e-12)[:, None]
-        self._cyl_r = np.array([c.radius for c in cyls], dtype=np.float64)
-        self._cyl_i = inst[groups.get("cylinder", [])]
-        sph = [shapes[i] for i in groups.get("sphere", []) if isinstance(shapes[i], Sphere)]
-        self._sph_c = np.array([s.center for s in sph], dtype=np.float64).reshape(-1, 3)
-        self._sph_r = np.array([s.radius for s in sph], dtype=np.float64)
-        self._sph_i = inst[groups.get("sphere", [])]
-        hs = [shapes[i] for i in groups.get("halfspace", []) if isinstance(shapes[i], HalfSpace)]
-        self._hs_n = np.array([h.normal for h in hs], dtype=np.float64).reshape(-1, 3)
-        self._hs_d = np.array([h.offset for h in hs], dtype=np.float64)
-        self._hs_i = inst[groups.get("halfspace", [])]
-        self._convex = [(shapes[i], int(inst[i])) for i in groups.get("convex", []) if isinstance(shapes[i], Convex)]
+        self._cyl_r = np.array([c.radius for c, _ in cyls], dtype=np.float64)
+        self._cyl_i = np.array([i for _, i in cyls], dtype=np.int64)
+        self._sph_c = np.array([s.center for s, _ in sph], dtype=np.float64).reshape(-1, 3)
+        self._sph_r = np.array([s.radius for s, _ in sph], dtype=np.float64)
+        self._sph_i = np.array([i for _, i in sph], dtype=np.int64)
+        self._hs_n = np.array([h.normal for h, _ in hs], dtype=np.float64).reshape(-1, 3)
+        self._hs_d = np.array([h.offset for h, _ in hs], dtype=np.float64)
+        self._hs_i = np.array([i for _, i in hs], dtype=np.int64)
         self._convex_spheres = [c.bounding_sphere() for c, _ in self._convex]
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ One pass gives both images. Each world is drawn as a few merged meshes (one per 
 tile, plus the unbounded planes) whose vertex colours encode the instance id (red = low
 byte, green = high byte) and are drawn flat, without lighting, into a single-sampled
 framebuffer: pyrender's default 4x multisampling would blend id colours at edges and shift
-depth against a segmentation render. Tiles farther than `max_depth_m` from the camera are
+depth against a segmentation render. Tiles that lie wholly beyond the far plane or outside the view are
 hidden. Depth is metres along the optical axis; the far plane is `max_depth_m`, and pixels
 where nothing lies in range get depth = `max_depth_m` and id 0 (a valid "free up to the
 sensor range" reading, as a depth camera looking at open space reports its maximum).
@@ -75,8 +75,11 @@ def id_colors(ids: np.ndarray) -> np.ndarray:
 def _single_sample_renderer_class(pyrender: Any) -> type:
     from OpenGL import GL
 
-    class _SingleSampleRenderer(pyrender.renderer.Renderer):  # type: ignore[misc, name-defined]
+    class _SingleSampleRenderer(pyrender.renderer.Renderer):
         """pyrender's renderer with a single-sampled framebuffer and raw read-back."""
+
+        _main_fb: Any
+        _main_fb_dims: tuple[int | None, int | None]
 
         def _configure_main_framebuffer(self) -> None:
             dims = (self.viewport_width, self.viewport_height)
@@ -106,8 +109,9 @@ def _single_sample_renderer_class(pyrender: Any) -> type:
             self._main_fb_dims = (None, None)
 
         def _sorted_mesh_nodes(self, scene: Any) -> list[Any]:
-            # opaque flat meshes: the depth test orders them, so skip pyrender's sort
-            return [n for n in scene.mesh_nodes if n.mesh.is_visible]
+            # Opaque flat meshes need no sorting, but a fixed order: where two surfaces meet
+            # at equal depth the first drawn wins, and pyrender's node set has no stable order.
+            return [n for n in scene.depthkit_draw_order if n.mesh.is_visible]
 
         def _read_main_framebuffer(self, scene: Any, flags: int) -> tuple[bytes, bytes]:
             w, h = self._main_fb_dims
@@ -130,6 +134,7 @@ class Renderer:
         max_depth_m: float,
         backend: str = "egl",
         znear_m: float = 0.05,
+        cull: bool = True,
     ) -> None:
         if width <= 0 or height <= 0 or not max_depth_m > znear_m:
             raise InputError(f"bad render size {width}x{height} or range {max_depth_m} m")
@@ -138,6 +143,7 @@ class Renderer:
         self.intrinsics = intrinsics
         self.max_depth_m = float(max_depth_m)
         self.znear_m = float(znear_m)
+        self.cull = cull
         self._osr: Any = None
         try:
             self._osr = pr.OffscreenRenderer(self.width, self.height)
@@ -152,6 +158,10 @@ class Renderer:
             znear=self.znear_m, zfar=self.max_depth_m,
         )
         self._flags = pr.RenderFlags.FLAT
+        # farthest point in range: depth max_depth_m along the ray through an image corner
+        corner = np.array([(max(intrinsics.cx, width - intrinsics.cx) + 1.0) / intrinsics.fx,
+                           (max(intrinsics.cy, height - intrinsics.cy) + 1.0) / intrinsics.fy, 1.0])
+        self._cull_radius = self.max_depth_m * float(np.linalg.norm(corner))
         self._world: World | None = None
         self._scene: Any = None
         self._cam_node: Any = None
@@ -197,12 +207,14 @@ class Renderer:
                 tiles.setdefault(key, []).append((v, f, obj.instance))
         scene = pr.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0, 0.0, 0.0])
         self._tiles = []
+        order = []
         for key in sorted(tiles):
             mesh, tlo, thi = self._mesh(tiles[key])
-            scene.add(mesh)
+            order.append(scene.add(mesh))
             self._tiles.append((mesh, tlo, thi))
         if planes:
-            scene.add(self._mesh(planes)[0])
+            order.append(scene.add(self._mesh(planes)[0]))
+        scene.depthkit_draw_order = order
         self._cam_node = scene.add(self._camera, pose=np.eye(4))
         self._scene = scene
         self._world = world
@@ -210,13 +222,13 @@ class Renderer:
     # -- rendering ---------------------------------------------------------------------
     def _visible_tiles(self, pose: np.ndarray) -> np.ndarray:
         """Tiles within range and not wholly outside one side of the view frustum (conservative)."""
-        if not self._tiles:
-            return np.zeros(0, dtype=bool)
+        if not self.cull or not self._tiles:
+            return np.ones(len(self._tiles), dtype=bool)
         lo = np.array([t[1] for t in self._tiles])
         hi = np.array([t[2] for t in self._tiles])
         eye = pose[:3, 3]
         gap = np.maximum(np.maximum(lo - eye, eye - hi), 0.0)
-        show = (gap * gap).sum(1) < self.max_depth_m**2
+        show = (gap * gap).sum(1) < self._cull_radius**2
         corners = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
         pts = lo[:, None, :] + corners[None] * (hi - lo)[:, None, :]
         cam = (pts - eye) @ pose[:3, :3]  # (tiles, 8, 3) in optical axes

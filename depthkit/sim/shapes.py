@@ -31,7 +31,8 @@ Mesh = tuple[np.ndarray, np.ndarray]  # (V, 3) float64 vertices, (F, 3) int64 fa
 
 
 class Shape(Protocol):
-    kind: str
+    @property
+    def kind(self) -> str: ...
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray: ...
 
@@ -168,8 +169,8 @@ class Convex:
     def hull(points: np.ndarray) -> Convex:
         h = trimesh.convex.convex_hull(points)
         h.fix_normals()
-        v = tuple(tuple(float(x) for x in row) for row in np.asarray(h.vertices))
-        f = tuple(tuple(int(x) for x in row) for row in np.asarray(h.faces))
+        v = tuple((float(x), float(y), float(z)) for x, y, z in np.asarray(h.vertices))
+        f = tuple((int(i), int(j), int(k)) for i, j, k in np.asarray(h.faces))
         return Convex(v, f)
 
     def planes(self) -> tuple[np.ndarray, np.ndarray]:

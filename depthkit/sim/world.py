@@ -31,6 +31,9 @@ PRESETS: dict[str, tuple[float, float, float, float]] = {
     "dense": (6.0, 6.0, 3.0, 2.5),
 }
 MAX_OBJECTS = 60000  # instance ids are uint16
+# Grounded obstacles reach this far below z = 0, so that no face lies in the ground plane
+# (coplanar faces would make the visible id depend on drawing order).
+SINK_M = 0.1
 
 
 def _pair(v: Any) -> tuple[float, float]:
@@ -208,10 +211,11 @@ def _large(rng: np.random.Generator, cfg: WorldConfig, x: float, y: float) -> tu
     yaw = rng.uniform(0, 2 * math.pi)
     if kind == "box":
         sx, sy = size, rng.uniform(*cfg.large_size_m)
-        return "box", min(sx, sy), (Box((x, y, h / 2), _rot(rotation_z(yaw)), (sx / 2, sy / 2, h / 2)),)
+        half = (sx / 2, sy / 2, (h + SINK_M) / 2)
+        return "box", min(sx, sy), (Box((x, y, (h - SINK_M) / 2), _rot(rotation_z(yaw)), half),)
     if kind == "cylinder":
         r = size / 2
-        return "cylinder", 2 * r, (Cylinder((x, y, 0.0), (x, y, h), r, sections=max(24, int(48 * r))),)
+        return "cylinder", 2 * r, (Cylinder((x, y, -SINK_M), (x, y, h), r, sections=max(24, int(48 * r))),)
     if kind == "sphere":
         r = size / 2
         z = r + rng.uniform(0.0, max(0.0, cfg.large_height_m[1] - 2 * r))
@@ -223,12 +227,12 @@ def _large(rng: np.random.Generator, cfg: WorldConfig, x: float, y: float) -> tu
         d *= rng.uniform(0.6, 1.0, size=(n, 1))
         pts = d * np.array([size / 2, rng.uniform(*cfg.large_size_m) / 2, h / 2]) @ rotation_z(yaw).T
         pts += np.array([x, y, h / 2])
-        pts[:, 2] = np.maximum(pts[:, 2], 0.0)
+        pts[:, 2] = np.where(pts[:, 2] < 0.0, -SINK_M, pts[:, 2])
         hull = Convex.hull(pts)
         return "rock", _convex_width(hull), (hull,)
     length = rng.uniform(*cfg.wall_length_m)
     t = rng.uniform(*cfg.wall_thickness_m)
-    return "wall", t, (Box((x, y, h / 2), _rot(rotation_z(yaw)), (length / 2, t / 2, h / 2)),)
+    return "wall", t, (Box((x, y, (h - SINK_M) / 2), _rot(rotation_z(yaw)), (length / 2, t / 2, (h + SINK_M) / 2)),)
 
 
 def _unit(theta: float, phi: float) -> np.ndarray:
@@ -240,7 +244,7 @@ def _thin(rng: np.random.Generator, cfg: WorldConfig, x: float, y: float) -> tup
     w = float(rng.uniform(*cfg.thin_width_m))
     r = w / 2
     length = rng.uniform(*cfg.thin_length_m)
-    base = np.array([x, y, 0.0])
+    base = np.array([x, y, -SINK_M])
     if kind == "rod":
         return "rod", w, (Cylinder(_t3(base), _t3(base + np.array([0.0, 0.0, length])), r),)
     if kind == "tilted_rod":
@@ -276,7 +280,7 @@ def generate_world(config: WorldConfig, name: str | None = None) -> World:
     placed: list[tuple[str, float, tuple[Shape, ...]]] = []
     for section, kind, radius in layout:
         for px, py in poisson_disc(length, width, radius, rng):
-            x, y = section * length + px, py - width / 2
+            x, y = section * length + float(px), float(py) - width / 2
             placed.append(_large(rng, config, x, y) if kind == "large" else _thin(rng, config, x, y))
     top = max(config.large_height_m[1], config.thin_length_m[1], config.wire_height_m[1]) + 1.0
     if config.ceiling_m is not None:

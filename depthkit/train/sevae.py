@@ -50,7 +50,7 @@ from depthkit.train.data import prepare_batch
 from depthkit.train.plot import save_line_chart
 from depthkit.viz import colorize_depth, colorize_heat, grid, label_tile, outline, save_png
 
-__all__ = ["SeVAEConfig", "TrainResult", "TrainingError", "load_model", "montage", "train_sevae"]
+__all__ = ["SeVAEConfig", "TrainResult", "TrainingError", "load_model", "montage", "resume_config", "train_sevae"]
 
 CONFIG_SCHEMA = "sevae-config.schema.json"
 LAST = "last.pt"
@@ -144,6 +144,20 @@ def _resolve(config: SeVAEConfig) -> SeVAEConfig:
     resolved = replace(config, size=f"{h}x{w}", store=str(config.store), out=str(config.out))
     validate(resolved.to_json(), CONFIG_SCHEMA, None, f"{config.out}/config.json")
     return resolved
+
+
+def resume_config(out: str | Path, **changes: Any) -> SeVAEConfig:
+    """The config of the run in `out` with `changes` applied and ``resume=True``: what
+    ``--resume`` without repeating every option means. `train_sevae` still refuses changes to
+    fields other than epochs, workers and lr."""
+    saved_path = Path(out) / "config.json"
+    if not saved_path.is_file():
+        raise InputError(f"{out}: nothing to resume (no config.json)")
+    saved = SeVAEConfig.from_json(json.loads(saved_path.read_text()))
+    unknown = set(changes) - {f.name for f in fields(SeVAEConfig)}
+    if unknown:
+        raise InputError(f"unknown config fields {sorted(unknown)}")
+    return replace(saved, **changes, out=str(out), resume=True)
 
 
 def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:

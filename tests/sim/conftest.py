@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -12,14 +13,11 @@ W, H, MAX_DEPTH = 480, 270, 10.0
 INTR = Intrinsics.from_fov(W, H, 87.0)
 
 
-def small_config(seed: int = 0, preset: str = "dense", **kw: object) -> WorldConfig:
-    """A world of three 16 m x 12 m sections with the preset's obstacle mix."""
-    from depthkit.sim.world import PRESETS
-
-    args: dict[str, object] = {"section_length_m": 16.0, "section_width_m": 12.0, "radii": (4.0, 4.0, 2.0, 1.5)}
+def small_config(seed: int = 0, preset: str = "dense", **kw: Any) -> WorldConfig:
+    """A world of three 16 m x 12 m sections, denser than the presets so that every frame is busy."""
+    args: dict[str, Any] = {"section_length_m": 16.0, "section_width_m": 12.0, "radii": (4.0, 4.0, 2.0, 1.5)}
     args.update(kw)
-    return WorldConfig(preset=preset, seed=seed, **args)  # type: ignore[arg-type]
-    _ = PRESETS
+    return WorldConfig(preset=preset, seed=seed, **args)
 
 
 @pytest.fixture(scope="session")

@@ -8,7 +8,7 @@ from depthkit.geometry import Intrinsics
 from depthkit.sim.shapes import Box, Convex, Cylinder, HalfSpace, Shape, Sphere
 from depthkit.sim.world import World
 
-__all__ = ["pixel_rays", "ray_cast", "oracle_frame"]
+__all__ = ["oracle_frame", "pixel_rays", "ray_cast"]
 
 INF = np.inf
 

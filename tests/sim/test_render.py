@@ -10,7 +10,7 @@ import pytest
 from depthkit.sim.poses import camera_matrix, sample_poses
 from depthkit.sim.render import Renderer
 from depthkit.sim.shapes import Cylinder, HalfSpace
-from depthkit.sim.world import World, WorldConfig, WorldObject, generate_world
+from depthkit.sim.world import World, WorldConfig, WorldObject, generate_world, preset_config
 from tests.sim.conftest import INTR, MAX_DEPTH, H, W, small_config
 from tests.sim.raycast import oracle_frame
 
@@ -96,3 +96,29 @@ def test_rendering_is_deterministic(world: World, renderer: Renderer) -> None:
     a = renderer.render(world, pose)
     b = Renderer(W, H, INTR, MAX_DEPTH).render(generate_world(small_config(seed=7)), pose)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_objects_in_the_image_corners_near_the_far_plane_are_drawn(renderer: Renderer) -> None:
+    # depth 9.5 m towards a corner: about 13 m away, farther than the sensor range
+    u, v, z = 2.0, 2.0, 9.5
+    x = (u - INTR.cx) / INTR.fx * z
+    y = (v - INTR.cy) / INTR.fy * z
+    p = np.array([z, -x, -y])  # optical (x right, y down, z fwd) -> world for yaw 0 at the origin
+    rod = Cylinder((float(p[0]), float(p[1]), float(p[2]) - 1.0), (float(p[0]), float(p[1]), float(p[2]) + 1.0), 0.3)
+    world = World("corner", WorldConfig(), (WorldObject(1, "cylinder", 0.6, False, (rod,)),),
+                  ((0.0, -10.0, -10.0), (12.0, 10.0, 10.0)))
+    assert np.linalg.norm(p) > MAX_DEPTH
+    pose = camera_matrix(np.zeros(3), 0.0)
+    depth, ids = renderer.render(world, pose)
+    o_depth, o_ids = oracle_frame(world, pose, INTR, W, H, MAX_DEPTH)
+    assert ids[int(v), int(u)] == 1 and (o_ids == 1).sum() > 100
+    assert np.mean(ids == o_ids) > 0.999 and abs(depth[int(v), int(u)] - o_depth[int(v), int(u)]) < 0.01
+
+
+def test_hiding_tiles_changes_no_pixel(renderer: Renderer) -> None:
+    world = generate_world(preset_config("dense", seed=0))
+    poses = sample_poses(world, 6, np.random.default_rng(5), mode="random")
+    with Renderer(W, H, INTR, MAX_DEPTH, cull=False) as everything:
+        for p in poses:
+            a, b = renderer.render(world, p.matrix), everything.render(world, p.matrix)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 import trimesh
@@ -76,7 +78,7 @@ def test_thin_objects_are_thin() -> None:
         ({"large_size_m": (2.0, 1.0)}, "large_size_m"),
     ],
 )
-def test_configs_that_make_no_world(overrides: dict[str, object], match: str) -> None:
+def test_configs_that_make_no_world(overrides: dict[str, Any], match: str) -> None:
     with pytest.raises(ValueError, match=match):
         generate_world(small_config(**overrides))
 
@@ -120,7 +122,7 @@ def test_world_signed_distance_and_pose_clearance() -> None:
     brute = np.min([s.signed_distance(pts) for o in world.objects for s in o.shapes], axis=0)
     assert np.allclose(world.signed_distance(pts), brute)
     for mode in ("path", "random"):
-        poses = sample_poses(world, 12, np.random.default_rng(0), mode=mode, clearance_m=0.6)  # type: ignore[arg-type]
+        poses = sample_poses(world, 12, np.random.default_rng(0), mode=mode, clearance_m=0.6)
         eyes = np.array([p.matrix[:3, 3] for p in poses])
         assert len(poses) == 12 and np.all(world.signed_distance(eyes) >= 0.6)
         for p in poses:

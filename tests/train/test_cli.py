@@ -16,7 +16,7 @@ def _app() -> typer.Typer:
     return app
 
 
-def test_train_sevae_command_and_resume(tiny_store: Path, tmp_path: Path) -> None:
+def test_train_sevae_command(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
     runner = CliRunner()
     out = tmp_path / "run"
     args = ["train", "sevae", str(tiny_store), "--out", str(out), "--epochs", "1", "--batch", "8", "--workers", "0",
@@ -24,11 +24,22 @@ def test_train_sevae_command_and_resume(tiny_store: Path, tmp_path: Path) -> Non
     res = runner.invoke(_app(), args)
     assert res.exit_code == 0, res.output
     assert "epoch 1/1" in res.output and "checkpoint:" in res.output
+    state = load_checkpoint(out / "last.pt")
+    assert state["epoch"] == 1 and state["config"]["vanilla"] is True
     again = runner.invoke(_app(), args)
     assert again.exit_code == 2 and "--resume" in again.output
-    res = runner.invoke(_app(), [*args[:5], "--epochs", "2", "--batch", "8", "--workers", "0", "--vanilla", "--resume"])
-    assert res.exit_code == 0, res.output
-    assert load_checkpoint(out / "last.pt")["epoch"] == 2
+    mismatch = runner.invoke(_app(), ["train", "sevae", str(tiny_store), "--out", str(trained.run), "--epochs", "3",
+                                      "--beta", "2", "--resume"])
+    assert mismatch.exit_code == 2 and "beta" in mismatch.output
+
+
+def test_resume_takes_the_runs_own_options(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
+    from depthkit.train import resume_config
+
+    cfg = resume_config(trained.run, epochs=5)
+    assert cfg.resume and cfg.epochs == 5 and cfg.batch == 8 and cfg.workers == 0 and cfg.size == "135x240"
+    nothing = CliRunner().invoke(_app(), ["train", "sevae", str(tiny_store), "--out", str(tmp_path / "x"), "--resume"])
+    assert nothing.exit_code == 2 and "nothing to resume" in nothing.output
 
 
 def test_eval_encode_and_export_commands(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
