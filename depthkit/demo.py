@@ -1,57 +1,116 @@
-"""The built-in demo: the pipeline end to end on data it makes itself."""
+"""The built-in demo: the whole pipeline on data it makes itself, in a few minutes on a CPU.
+
+A RealSense-style recording and an NYU-format file are written, then ingested with
+simulated worlds into one store; thin obstacles are labeled, a split made and exported; a
+seVAE and its vanilla twin are trained briefly and compared with the FFT baseline; collision
+episodes are flown, a CPN trained on them, and one closed-loop flight made with it. Every
+step writes what a person would look at.
+"""
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-from depthkit.geometry import Intrinsics
-from depthkit.preview import preview
-from depthkit.store import ShardWriter, Source, create_store
-from depthkit.store.summary import summarize
-from depthkit.synthetic import synthetic_frames
-
-__all__ = ["run_demo"]
+__all__ = ["DemoSize", "run_demo"]
 
 
-def _synthetic_shard(store_path: Path, n_frames: int, seed: int) -> str:
-    store = create_store(store_path, exist_ok=True)
-    meta = store.meta
-    config = {"generator": "depthkit.synthetic", "n": n_frames, "seed": seed, "hw": [meta.height, meta.width]}
-    sha = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
-    shard_id = f"synthetic-{seed}"
-    if shard_id in store.shard_ids():
-        return shard_id
-    intr = Intrinsics.from_fov(meta.width, meta.height, 87.0)
-    frames = synthetic_frames(n_frames, meta.height, meta.width, fx=intr.fx, seed=seed, max_depth_m=meta.max_depth_m)
-    with ShardWriter(store, shard_id, source=Source("sim", "depthkit:synthetic", sha), sequence=shard_id,
-                     intrinsics=intr, extra={"config": config}) as writer:
-        for i, f in enumerate(frames):
-            writer.append(f.depth_m, timestamp_ns=i * 66_666_667, instances=f.instances)
-            for inst, width in f.widths_m.items():
-                pixels = int((f.instances == inst).sum())
-                if pixels:
-                    writer.add_object(i, inst, pixels=pixels, width_m=width, thin=inst in f.thin_ids,
-                                      label="rod" if inst in f.thin_ids else "box")
-        writer.commit()
-    return shard_id
+@dataclass(frozen=True)
+class DemoSize:
+    """How much the demo does; the defaults run in a few minutes on two cores."""
+
+    recording_frames: int = 30
+    nyu_frames: int = 8
+    sim_worlds: int = 2
+    sim_frames: int = 48
+    sevae_epochs: int = 3
+    sevae_size: str = "135x240"
+    episodes: int = 6
+    episode_timeout_s: float = 12.0
+    cpn_epochs: int = 4
+    nav_distance_m: float = 25.0
 
 
-def run_demo(out_dir: str | Path, say: Callable[[str], None] = print) -> dict[str, Path]:
-    """Build a store in `out_dir` from built-in data and write pictures of it; returns what was made."""
+def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: DemoSize | None = None) -> dict[str, Path]:
+    """Run every stage into `out_dir`; returns the paths of what was made."""
+    from depthkit.data import export_split, make_split, split_table
+    from depthkit.episodes.build import build_datapoints, episode_stats
+    from depthkit.episodes.collect import CollectConfig, collect_episodes
+    from depthkit.episodes.plot import plot_episode
+    from depthkit.eval import evaluate_recon
+    from depthkit.ingest.nyu import ingest_nyu, write_demo_mat
+    from depthkit.ingest.ros import ingest_many, write_demo_recording
+    from depthkit.ingest.sim import ingest_sim
+    from depthkit.label.auto import label_auto, propose
+    from depthkit.navigation.evaluate import Method, evaluate_nav
+    from depthkit.navigation.run import NavConfig
+    from depthkit.preview import preview
+    from depthkit.store import create_store
+    from depthkit.store.summary import summarize
+    from depthkit.train import SeVAEConfig, train_sevae
+    from depthkit.train.cpn import CPNTrainConfig, train_cpn
+
+    n = size or DemoSize()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    made: dict[str, Path] = {}
     store_path = out / "store.zarr"
-    say(f"store: {store_path}")
-    for seed in (0, 1):
-        sid = _synthetic_shard(store_path, 32, seed)
-        say(f"  shard {sid}: committed")
     store = create_store(store_path, exist_ok=True)
-    sheet = preview(store, out / "preview.png", n=8)
+
+    say("1/7 ingest: a RealSense recording, an NYU Depth v2 file, simulated worlds")
+    bag = write_demo_recording(out / "recordings" / "demo_d435.bag", n_frames=n.recording_frames)
+    ingest_many(store, [bag], say=say)
+    mat = write_demo_mat(out / "recordings" / "nyu_demo.mat", n_frames=n.nyu_frames)
+    ingest_nyu(store, mat)
+    ingest_sim(store, preset="dense", worlds=n.sim_worlds, frames_per_world=n.sim_frames, sensor_noise=True)
+
+    say("2/7 label: thin flags from measured widths, proposals for the real recording")
+    label_auto(store)
+    propose(store)
+    made["preview"] = preview(store, out / "preview.png", n=12)
     summary = summarize(store)
-    (out / "info.json").write_text(json.dumps(summary, indent=2))
-    say(f"preview: {sheet}")
-    say(f"summary: {out / 'info.json'} ({summary['frames']} frames, compression x{summary['compression_ratio']})")
-    return {"store": store_path, "preview": sheet}
+    say(f"    {summary['frames']} frames in {summary['shards']} shards, {summary['labeled_frames']} labeled; "
+        f"picture: {made['preview']}")
+
+    say("3/7 split and export")
+    split = make_split(store, val=0.25)
+    for row in split_table(store, split):
+        say(f"    {row['kind']:10s} train {row['train']:4d}  val {row['val']:4d}")
+    made["export"] = export_split(store, out / "export" / "val.h5", side="val", overwrite=True)
+
+    say("4/7 seVAE and vanilla VAE (a short run), compared with the FFT baseline")
+    runs = {}
+    for name, vanilla in (("sevae", False), ("vae", True)):
+        cfg = SeVAEConfig(store=str(store_path), out=str(out / "runs" / name), epochs=n.sevae_epochs, batch=16,
+                          size=n.sevae_size, vanilla=vanilla, workers=0)
+        runs[name] = train_sevae(cfg, say=lambda _m: None).checkpoint
+    recon = evaluate_recon(store_path, split="default", side="val", checkpoints=[runs["sevae"], runs["vae"]],
+                           fft=True, out=out / "recon")
+    say(recon.markdown)
+    made["recon"] = out / "recon"
+
+    say("5/7 collision episodes in a dense world")
+    episodes = create_store(out / "episodes.zarr", exist_ok=True)
+    collect_episodes(episodes, CollectConfig(preset="dense", episodes=n.episodes, episodes_per_world=n.episodes,
+                                             timeout_s=n.episode_timeout_s))
+    build_datapoints(episodes, flip=True, balance_ratio=0.3)
+    stats = episode_stats(episodes)
+    say(f"    {stats['episodes']} episodes, {stats['steps']} steps, collision rate {stats['collision_rate']:.0%}")
+    made["episode"] = plot_episode(episodes, out / "episode.png")
+
+    say("6/7 CPN on the seVAE latents")
+    cpn_run = train_cpn(CPNTrainConfig(store=str(out / "episodes.zarr"), datapoints="default", vae=str(runs["sevae"]),
+                                       out=str(out / "runs" / "cpn"), epochs=n.cpn_epochs, batch=32), say=say)
+    made["cpn"] = cpn_run
+
+    say("7/7 a closed-loop flight with seVAE + CPN")
+    evaluate_nav([Method("seVAE-CPN", str(cpn_run / "best.pt"), str(runs["sevae"]))], ["sparse"], runs=1,
+                 config=NavConfig(distance_m=n.nav_distance_m), out=out / "nav")
+    made["nav"] = out / "nav"
+    say((out / "nav" / "table.md").read_text().splitlines()[2])
+    say("")
+    say(f"results in {out}:")
+    for key, path in made.items():
+        say(f"  {key:8s} {path}")
+    return made

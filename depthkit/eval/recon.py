@@ -213,7 +213,7 @@ def _figure_items(picks: dict[tuple[str, bool], list[dict[str, np.ndarray]]], n:
 
 
 def _figure(items: list[dict[str, np.ndarray]], methods: list[str]) -> np.ndarray:
-    """One row per frame: input, then each method's reconstruction; thin pixels outlined."""
+    """One row per frame: input (thin obstacles outlined), then each method's reconstruction."""
     tiles = []
     for e in items:
         tin = colorize_depth(e["x"], 1.0, e["valid"])
@@ -221,6 +221,5 @@ def _figure(items: list[dict[str, np.ndarray]], methods: list[str]) -> np.ndarra
         tiles.append(label_tile(tin, "input"))
         for m in methods:
             t = colorize_depth(np.clip(e[m], 0.0, 1.0), 1.0, np.ones_like(e["valid"]))
-            outline(t, e["thin"], (255, 255, 255))
             tiles.append(label_tile(t, m))
     return grid(tiles, columns=len(methods) + 1)

@@ -13,11 +13,11 @@ Run directory::
     recon_epochNNN.png   input / reconstruction / weights (thin obstacles outlined)
     last.pt              model + optimizer + metrics after the last completed epoch
 
-Reproducibility: the torch RNG (flip augmentation with ``workers=0``, the reparameterisation
-noise) is reseeded from (seed, epoch, rank) at the start of every epoch and the sampler's
-order depends on (seed, epoch) only, so ``resume`` continues bit-for-bit with ``workers=0``.
-With ``workers > 0`` the loaders' persistent workers keep their own RNG across epochs, so the
-flip draws after a resume differ from those of an uninterrupted run.
+Reproducibility: the torch RNG (the reparameterisation noise, and the flip augmentation in
+the loader's workers, which are seeded from it) is reset from (seed, epoch, rank) at the
+start of every epoch, the training loader is made anew each epoch (its workers start from
+that state) and the sampler's order depends on (seed, epoch) only. ``resume`` therefore
+continues bit-for-bit, on one device, with any number of workers.
 """
 
 from __future__ import annotations
@@ -181,14 +181,15 @@ def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:
 
 
 def montage(depth: np.ndarray, valid: np.ndarray, weight: np.ndarray, recon: np.ndarray) -> np.ndarray:
-    """Rows of input / reconstruction / weights for (N,H,W) arrays; thin pixels (nu > 1) outlined."""
+    """Rows of input / reconstruction / weights for (N,H,W) arrays; thin pixels (nu > 1) outlined
+    in the input and the weights."""
     tiles = []
     for d, v, wt, r in zip(depth, valid, weight, recon, strict=True):
         thin = wt > 1.0
         tin = colorize_depth(d, 1.0, v)
         trec = colorize_depth(r, 1.0, np.ones_like(v))
         theat = colorize_heat(wt)
-        for t in (tin, trec, theat):
+        for t in (tin, theat):  # the reconstruction stays unmarked so that thin details show
             outline(t, thin, (255, 255, 255))
         tiles += [label_tile(tin, "input"), label_tile(trec, "reconstruction"), label_tile(theat, "weights")]
     return grid(tiles, columns=3)
@@ -307,8 +308,6 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
         net = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
 
     train_ds = StoreDataset(config.store, config.split, "train", flip=True)
-    train_loader = make_loader(train_ds, batch_size=config.batch, workers=config.workers, shuffle=True,
-                               seed=config.seed, distributed=distributed)
     val_ds: StoreDataset | None = None
     if config.split is not None:  # without a split every frame is a training frame
         try:
@@ -327,8 +326,10 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
         task = progress.add_task("epoch", total=None, rate="", visible=is_main)
         for epoch in range(start_epoch, config.epochs):
             torch.manual_seed(_epoch_seed(config.seed, epoch, rank))
-            sampler = train_loader.sampler
-            sampler.set_epoch(epoch)  # type: ignore[attr-defined]
+            # a fresh loader per epoch: its workers are seeded from the RNG just reset
+            train_loader = make_loader(train_ds, batch_size=config.batch, workers=config.workers, shuffle=True,
+                                       seed=config.seed, distributed=distributed)
+            train_loader.sampler.set_epoch(epoch)  # type: ignore[attr-defined]
             progress.reset(task, total=len(train_loader), description=f"epoch {epoch + 1}/{config.epochs}")
             net.train()
             sums = [0.0, 0.0, 0.0, 0.0]

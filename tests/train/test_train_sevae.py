@@ -107,3 +107,13 @@ def test_downsized_training_from_a_larger_store(tmp_path: Path) -> None:
     model, cfg = load_model(res.checkpoint)
     assert model.size == (135, 240) and cfg.size == "135x240"
     assert Path(res.run, "recon_epoch001.png").is_file()
+
+
+def test_resume_is_exact_with_loader_workers(tiny_store: Path, tmp_path: Path) -> None:
+    straight = train_sevae(tiny_config(tiny_store, tmp_path / "a", epochs=2, workers=1))
+    train_sevae(tiny_config(tiny_store, tmp_path / "b", epochs=1, workers=1))
+    resumed = train_sevae(tiny_config(tiny_store, tmp_path / "b", epochs=2, workers=1, resume=True))
+    a = load_checkpoint(straight.checkpoint)["model"]
+    b = load_checkpoint(resumed.checkpoint)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert straight.metrics[1]["train_loss"] == resumed.metrics[1]["train_loss"]
