@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli import data, episodes, ingest_nyu, ingest_realsense, ingest_sim, label
+from cli import cpn, data, episodes, ingest_nyu, ingest_realsense, ingest_sim, label, train
 from cli import store as store_commands
 from cli.common import say, user_errors
 from cli.ingest import ingest_app
@@ -29,6 +29,8 @@ ingest_sim.register(ingest_app)
 label.register(app)
 data.register(app)
 episodes.register(app)
+train.register(app)
+cpn.register(app)
 
 
 @app.command()

@@ -82,7 +82,7 @@ def register(app: typer.Typer) -> None:
         checkpoint: Annotated[Path, typer.Option(help="seVAE checkpoint")],
         batch: Annotated[int, typer.Option(help="Frames per forward pass")] = 64,
     ) -> None:
-        """Write each frame's latent mean mu into the store (array 'latent', per shard, atomically)."""
+        """Write each frame's latent mean mu into the store (array 'latent_mu', per shard, atomically)."""
         from depthkit.models.encode import encode_store
 
         for shard_id, n in encode_store(store, checkpoint, batch=batch):

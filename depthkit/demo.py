@@ -24,11 +24,12 @@ class DemoSize:
     nyu_frames: int = 8
     sim_worlds: int = 2
     sim_frames: int = 48
-    sevae_epochs: int = 3
+    sevae_epochs: int = 6
+    sevae_lr: float = 1e-3
     sevae_size: str = "135x240"
     episodes: int = 6
     episode_timeout_s: float = 12.0
-    cpn_epochs: int = 4
+    cpn_epochs: int = 15
     nav_distance_m: float = 25.0
 
 
@@ -59,9 +60,14 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     store = create_store(store_path, exist_ok=True)
 
     say("1/7 ingest: a RealSense recording, an NYU Depth v2 file, simulated worlds")
-    bag = write_demo_recording(out / "recordings" / "demo_d435.bag", n_frames=n.recording_frames)
+    (out / "recordings").mkdir(exist_ok=True)
+    bag = out / "recordings" / "demo_d435.bag"
+    if not bag.exists():  # the demo can run again over its own folder
+        write_demo_recording(bag, n_frames=n.recording_frames)
     ingest_many(store, [bag], say=say)
-    mat = write_demo_mat(out / "recordings" / "nyu_demo.mat", n_frames=n.nyu_frames)
+    mat = out / "recordings" / "nyu_demo.mat"
+    if not mat.exists():
+        write_demo_mat(mat, n_frames=n.nyu_frames)
     ingest_nyu(store, mat)
     ingest_sim(store, preset="dense", worlds=n.sim_worlds, frames_per_world=n.sim_frames, sensor_noise=True)
 
@@ -82,8 +88,9 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     say("4/7 seVAE and vanilla VAE (a short run), compared with the FFT baseline")
     runs = {}
     for name, vanilla in (("sevae", False), ("vae", True)):
-        cfg = SeVAEConfig(store=str(store_path), out=str(out / "runs" / name), epochs=n.sevae_epochs, batch=16,
-                          size=n.sevae_size, vanilla=vanilla, workers=0)
+        run = out / "runs" / name
+        cfg = SeVAEConfig(store=str(store_path), out=str(run), epochs=n.sevae_epochs, batch=16, lr=n.sevae_lr,
+                          size=n.sevae_size, vanilla=vanilla, workers=0, resume=(run / "last.pt").exists())
         runs[name] = train_sevae(cfg, say=lambda _m: None).checkpoint
     recon = evaluate_recon(store_path, split="default", side="val", checkpoints=[runs["sevae"], runs["vae"]],
                            fft=True, out=out / "recon")
@@ -100,8 +107,10 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     made["episode"] = plot_episode(episodes, out / "episode.png")
 
     say("6/7 CPN on the seVAE latents")
+    cpn_dir = out / "runs" / "cpn"
     cpn_run = train_cpn(CPNTrainConfig(store=str(out / "episodes.zarr"), datapoints="default", vae=str(runs["sevae"]),
-                                       out=str(out / "runs" / "cpn"), epochs=n.cpn_epochs, batch=32), say=say)
+                                       out=str(cpn_dir), epochs=n.cpn_epochs, batch=32, lr=1e-3,
+                                       resume=(cpn_dir / "last.pt").exists()), say=say)
     made["cpn"] = cpn_run
 
     say("7/7 a closed-loop flight with seVAE + CPN")

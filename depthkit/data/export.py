@@ -86,6 +86,7 @@ def export_split(
     shard_ids = [sid for sid, _ in sel]
     attrs = _attrs(store, split, side, depth_dtype, shard_ids, cfg, n)
     validate(attrs, "export.schema.json", None, str(out))
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     dtypes = {"depth": depth_dtype, "valid": "bool", "weight": "float32", "instances": "uint16"}
     try:

@@ -1,16 +1,13 @@
 """The seVAE latents μ of episode frames and of their mirrored images (for d').
 
-Computed once with the frozen encoder and kept in each episode shard as ``latent_mu`` and
-``latent_mu_flipped`` (n, J), tagged with the encoder checkpoint's sha256; a different
-encoder recomputes them. Each array is written under a temporary name and renamed into
-place, so a shard never holds half-written latents.
+Computed once with the frozen encoder and kept in each episode shard as ``latent_mu`` (the name
+``depthkit encode`` uses for frame shards) and ``latent_mu_flipped`` (n, J), tagged with the
+encoder checkpoint's sha256; a different encoder recomputes them. The shard is rebuilt in
+``.staging/`` and swapped in atomically, so it never holds half-written latents.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +19,9 @@ from depthkit.episodes.errors import EpisodeError
 from depthkit.ingest.common import file_sha256
 from depthkit.progress import make_progress
 from depthkit.store import format as fmt
+from depthkit.store.rewrite import stage_copy, staging_dir
 from depthkit.store.store import Shard, Store
+from depthkit.store.writer import publish
 
 __all__ = ["LATENT_ARRAYS", "encode_frames", "ensure_episode_latents"]
 
@@ -45,17 +44,15 @@ def encode_frames(model: torch.nn.Module, shard: Shard, start: int, stop: int, s
         return model.encode(depth).numpy()  # type: ignore[operator]
 
 
-def _write_array(shard_path: Path, name: str, values: np.ndarray, sha: str) -> None:
-    tmp_name = f".{name}.{uuid.uuid4().hex[:10]}"
-    arr = zarr.create_array(str(shard_path / tmp_name), shape=values.shape, dtype="float32",
-                            chunks=(min(len(values), 4096), values.shape[1]), attributes={"encoder_sha256": sha})
-    arr[...] = values
-    target = shard_path / name
-    old = shard_path / f".{name}.old.{uuid.uuid4().hex[:10]}"
-    if target.exists():
-        os.rename(target, old)
-    os.rename(shard_path / tmp_name, target)
-    shutil.rmtree(old, ignore_errors=True)
+def _publish_latents(store: Store, shard_id: str, values: dict[str, np.ndarray], sha: str) -> None:
+    """Rebuild the episode shard with new latent arrays and swap it in atomically."""
+    staging = staging_dir(store, shard_id, "latents")
+    stage_copy(store.local_path / fmt.EPISODES / shard_id, staging, set(LATENT_ARRAYS))
+    for name, arr in values.items():
+        z = zarr.create_array(str(staging / name), shape=arr.shape, dtype="float32",
+                              chunks=(min(len(arr), 4096), arr.shape[1]), attributes={"encoder_sha256": sha})
+        z[...] = arr
+    publish(store, staging, shard_id, replace=True, root=fmt.EPISODES)
 
 
 def ensure_episode_latents(store: Store, checkpoint: str | Path, batch: int = 64) -> str:
@@ -74,16 +71,18 @@ def ensure_episode_latents(store: Store, checkpoint: str | Path, batch: int = 64
             todo.append(shard)
     if not todo:
         return sha
-    model, cfg = load_model(checkpoint)
+    model, _ = load_model(checkpoint)
     size = model.size
     with make_progress() as progress:
         task = progress.add_task("encode episode frames", total=2 * sum(s.n_frames for s in todo), rate="")
         for shard in todo:
+            values = {}
             for name, flip in zip(LATENT_ARRAYS, (False, True), strict=True):
                 parts = []
                 for start in range(0, shard.n_frames, batch):
                     stop = min(start + batch, shard.n_frames)
                     parts.append(encode_frames(model, shard, start, stop, size, flip))
                     progress.advance(task, stop - start)
-                _write_array(store.local_path / fmt.EPISODES / shard.id, name, np.concatenate(parts), sha)
+                values[name] = np.concatenate(parts)
+            _publish_latents(store, shard.id, values, sha)
     return sha

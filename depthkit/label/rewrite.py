@@ -10,11 +10,9 @@ every file this module changes is a fresh file in the staging folder.
 
 from __future__ import annotations
 
-import os
 import shutil
 import uuid
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +21,7 @@ import zarr
 from depthkit.errors import StoreError
 from depthkit.store import format as fmt
 from depthkit.store.blocks import write_block
+from depthkit.store.rewrite import stage_copy
 from depthkit.store.schema import validate
 from depthkit.store.store import Store
 from depthkit.store.writer import FRAME_CODEC, publish, write_objects
@@ -31,26 +30,6 @@ __all__ = ["BlockRelabel", "rewrite_labels"]
 
 # (block index, that block's current instance maps) -> its new instance maps
 BlockRelabel = Callable[[int, np.ndarray], np.ndarray]
-
-
-def _stage_copy(src: Path, dst: Path, replaced: set[str]) -> None:
-    """Copy the shard folder `src` to `dst`, leaving out the top-level entries in `replaced`."""
-    for path in sorted(src.rglob("*")):
-        rel = path.relative_to(src)
-        if rel.parts[0] in replaced:
-            continue
-        target = dst / rel
-        if path.is_dir():
-            target.mkdir(parents=True, exist_ok=True)
-            continue
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if path.name == "zarr.json":
-            shutil.copy2(path, target)  # metadata may be rewritten: never share it
-            continue
-        try:
-            os.link(path, target)
-        except OSError:
-            shutil.copy2(path, target)
 
 
 def _read(shard: Any, name: str, block: int, lo: int, hi: int, per: int) -> np.ndarray:
@@ -125,7 +104,7 @@ def rewrite_labels(
     staging.parent.mkdir(parents=True, exist_ok=True)
     replaced = {"objects"} | ({"instances"} if instances is not None else set())
     try:
-        _stage_copy(src, staging, replaced)
+        stage_copy(src, staging, replaced)
         group = zarr.open_group(str(staging), mode="r+")
         if instances is not None:
             _write_instances(shard, group, instances)

@@ -1,8 +1,8 @@
 """Writing each frame's latent mean into the store, for training the CPN.
 
 Every shard is rebuilt in the store's ``.staging/`` folder with its files hard-linked (copied
-where links are impossible; ``zarr.json`` files always copied), a new ``latent`` array
-(n_frames, J) float32 is added, and the shard is swapped in by the store's atomic publish:
+where links are impossible; ``zarr.json`` files always copied), a new array
+(n_frames, J) float32 ``latent_mu`` is added, and the shard is swapped in by the store's atomic publish:
 readers see the shard with all its latents or without them. The array's attributes name the
 checkpoint (path and SHA-256), the model kind and its input size. Frames are resized to the
 model's input size as in training.
@@ -11,7 +11,6 @@ model's input size as in training.
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import uuid
 from collections.abc import Iterator
@@ -26,32 +25,14 @@ from depthkit.data.loader import make_loader
 from depthkit.errors import StoreError
 from depthkit.store import format as fmt
 from depthkit.store import open_store
+from depthkit.store.rewrite import stage_copy
 from depthkit.store.writer import publish
 from depthkit.train.data import resize_batch
 from depthkit.train.sevae import load_model
 
 __all__ = ["LATENT_ARRAY", "encode_store", "read_latents"]
 
-LATENT_ARRAY = "latent"
-
-
-def _stage_copy(src: Path, dst: Path, leave_out: str) -> None:
-    for path in sorted(src.rglob("*")):
-        rel = path.relative_to(src)
-        if rel.parts[0] == leave_out:
-            continue
-        target = dst / rel
-        if path.is_dir():
-            target.mkdir(parents=True, exist_ok=True)
-            continue
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if path.name == "zarr.json":
-            shutil.copy2(path, target)
-            continue
-        try:
-            os.link(path, target)
-        except OSError:
-            shutil.copy2(path, target)
+LATENT_ARRAY = "latent_mu"
 
 
 def _sha256(path: Path) -> str:
@@ -86,7 +67,7 @@ def encode_store(store: str | Path, checkpoint: str | Path, *, batch: int = 64,
         staging = root / fmt.STAGING / f"{shard_id}.encode.{uuid.uuid4().hex[:12]}"
         staging.parent.mkdir(parents=True, exist_ok=True)
         try:
-            _stage_copy(root / fmt.SHARDS / shard_id, staging, LATENT_ARRAY)
+            stage_copy(root / fmt.SHARDS / shard_id, staging, {LATENT_ARRAY})
             group = zarr.open_group(str(staging), mode="r+")
             arr = group.create_array(LATENT_ARRAY, shape=mus.shape, chunks=(fmt.FRAMES_PER_SHARD, mus.shape[1]),
                                      dtype="float32", dimension_names=("frame", "latent"),

@@ -6,7 +6,8 @@ s = Σ_{t=1..T} e^(−0.04 t) ĉ_t; its UT mean μ and variance σ² give ĉ^uac
 set holds the sequences within `threshold` of the lowest ĉ^uac; among them the one whose
 direction best matches the goal direction (yaw first, then elevation) is chosen, and its
 first action flown (receding horizon). When even the best sequence scores above
-`dead_end`, the robot stops and turns in place toward the goal.
+`dead_end` times the largest possible score (Σ_t e^(−0.04 t), every step certain to
+collide), the robot stops and turns in place toward the goal.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ class PlannerConfig:
     decay: float = 0.04
     k: float = 0.05
     threshold: float = 0.15
-    dead_end: float = 2.0
+    dead_end: float = 0.5  # fraction of the largest possible score
     turn_in_place: float = np.radians(30.0)
     sigma_v: float = 0.2
     alpha: float = 1.0
@@ -92,7 +93,8 @@ class Planner:
         g = np.asarray(goal_direction, np.float64)
         goal_yaw = float(_angle(np.arctan2(g[1], g[0]) - yaw))
         goal_elev = float(np.arctan2(g[2], np.hypot(g[0], g[1])))
-        if uac.min() > c.dead_end:
+        worst = float(np.exp(-c.decay * np.arange(1, c.horizon + 1)).sum())
+        if uac.min() > c.dead_end * worst:
             turn = c.turn_in_place if goal_yaw >= 0 else -c.turn_in_place
             return Decision(np.array([0.0, 0.0, 0.0, turn], np.float32), -1, uac, True)
         prim_yaw, prim_elev = c.library.angles(pitch)

@@ -202,6 +202,8 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
     say = say or (lambda _m: None)
     run = Path(config.out)
     validate(asdict(config), "cpn-config.schema.json", None, str(run / "config.json"))
+    if not config.resume and ((run / "last.pt").exists() or (run / "config.json").exists()):
+        raise TrainingError(f"{run}: already holds a run; pass --resume to continue it or choose a new --out")
     size: tuple[int, int] | None = None
     if config.end_to_end:
         from depthkit.models.sevae import parse_size
@@ -254,7 +256,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
-                total += float(loss) * len(b)
+                total += float(loss.detach()) * len(b)
             row: dict[str, float] = {"epoch": epoch + 1, "train_bce": total / len(order)}
             if len(val_idx):
                 probs = _predict(model, inputs, data, val_idx, 256 if config.end_to_end else 4096)

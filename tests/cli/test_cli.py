@@ -31,11 +31,20 @@ def test_user_errors_exit_2_with_one_line(tmp_path: Path) -> None:
     assert r.exit_code == 2
 
 
-def test_demo_makes_store_and_pictures(tmp_path: Path) -> None:
-    r = runner.invoke(app, ["demo", str(tmp_path / "demo")])
-    assert r.exit_code == 0, r.output
-    assert "preview:" in r.output
-    img = cv2.imread(str(tmp_path / "demo" / "preview.png"))
-    assert img is not None and img.shape[0] > 100 and img.std() > 10
+def test_demo_runs_every_stage_and_writes_pictures(tmp_path: Path) -> None:
+    from depthkit.demo import DemoSize, run_demo
+
+    tiny = DemoSize(recording_frames=6, nyu_frames=3, sim_worlds=2, sim_frames=8, sevae_epochs=1, episodes=2,
+                    episode_timeout_s=4.0, cpn_epochs=1, nav_distance_m=3.0)
+    lines: list[str] = []
+    made = run_demo(tmp_path / "demo", say=lines.append, size=tiny)
+    assert {"preview", "export", "recon", "episode", "cpn", "nav"} <= set(made)
+    for key in ("preview", "episode"):
+        img = cv2.imread(str(made[key]))
+        assert img is not None and img.shape[0] > 100 and img.std() > 10
+    assert (made["recon"] / "recon.md").is_file() and (made["nav"] / "table.md").is_file()
+    assert any("results in" in line for line in lines)
     r = runner.invoke(app, ["info", str(tmp_path / "demo" / "store.zarr"), "--json"])
-    assert json.loads(r.output)["frames"] > 0
+    assert {"realsense", "nyu", "sim"} <= set(json.loads(r.output)["kinds"])
+    again = run_demo(tmp_path / "demo", say=lines.append, size=tiny)  # runs again over its own folder
+    assert again.keys() == made.keys()

@@ -1,0 +1,82 @@
+"""``depthkit train cpn`` and ``depthkit eval nav``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli.common import say, user_errors
+from cli.train import eval_app, train_app
+
+__all__ = ["register"]
+
+PRESETS = ("sparse", "medium", "dense")
+
+
+@train_app.command("cpn")
+@user_errors
+def cpn(
+    store: Annotated[str, typer.Argument(help="Store with episodes and datapoints")],
+    out: Annotated[Path, typer.Option(help="Run directory")],
+    datapoints: Annotated[str, typer.Option(help="Datapoint set (see 'depthkit episodes build')")] = "default",
+    vae: Annotated[str | None, typer.Option(help="seVAE checkpoint: its frozen encoder gives the latents")] = None,
+    end_to_end: Annotated[bool, typer.Option("--end-to-end", help="The baseline: ResNet-8 on depth images")] = False,
+    size: Annotated[str | None, typer.Option(help="End-to-end input HxW, e.g. 135x240")] = None,
+    epochs: Annotated[int, typer.Option(help="Epochs in all (--resume: up to)")] = 30,
+    batch: Annotated[int, typer.Option(help="Datapoints per batch")] = 64,
+    lr: Annotated[float, typer.Option(help="Adam learning rate")] = 5e-5,
+    val: Annotated[float, typer.Option(help="Fraction of episodes for validation")] = 0.2,
+    seed: Annotated[int, typer.Option(help="Seed")] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from --out/last.pt")] = False,
+) -> None:
+    """Train the CPN on d' (latents, states, action sequences, labels), or the end-to-end baseline."""
+    from depthkit.errors import InputError
+    from depthkit.train.cpn import CPNTrainConfig, train_cpn
+
+    if end_to_end == (vae is not None):
+        raise InputError(f"{out}: give --vae CKPT for the CPN, or --end-to-end for the baseline (not both)")
+    cfg = CPNTrainConfig(store=store, datapoints=datapoints, vae=vae, out=str(out), epochs=epochs, batch=batch,
+                         lr=lr, val=val, seed=seed, resume=resume, end_to_end=end_to_end, size=size)
+    run = train_cpn(cfg, say=say)
+    say(f"checkpoints: {run / 'last.pt'}, {run / 'best.pt'}")
+
+
+@eval_app.command("nav")
+@user_errors
+def nav(
+    cpn: Annotated[str, typer.Option(help="CPN checkpoint (end-to-end baseline: without --vae)")],
+    vae: Annotated[str | None, typer.Option(help="seVAE checkpoint whose encoder feeds the CPN")] = None,
+    name: Annotated[str | None, typer.Option(help="Method name in the table")] = None,
+    preset: Annotated[str, typer.Option(help="sparse, medium, dense or all")] = "all",
+    runs: Annotated[int, typer.Option(help="Runs per preset")] = 20,
+    distance: Annotated[float, typer.Option(help="Course length (m)")] = 150.0,
+    speed: Annotated[float, typer.Option(help="Forward speed (m/s)")] = 1.0,
+    seed: Annotated[int, typer.Option(help="Seed of worlds and starts")] = 0,
+    out: Annotated[Path, typer.Option(help="Folder for the table and pictures")] = Path("nav-eval"),
+    sensor_noise: Annotated[bool, typer.Option(help="Stereo-like noise on the rendered depth")] = False,
+    workers: Annotated[int, typer.Option(help="Runs in parallel processes")] = 1,
+) -> None:
+    """Closed-loop flights through fresh worlds: success %, collisions per section (Table II)."""
+    from depthkit.errors import InputError
+    from depthkit.navigation.evaluate import Method, evaluate_nav
+    from depthkit.navigation.run import NavConfig
+
+    presets = list(PRESETS) if preset == "all" else [preset]
+    if any(p not in PRESETS for p in presets):
+        raise InputError(f"--preset must be sparse, medium, dense or all, got {preset!r}")
+    if runs < 1 or distance <= 0 or speed <= 0:
+        raise InputError("--runs, --distance and --speed must be positive")
+    for path in (cpn, vae):
+        if path is not None and path != "oracle" and not Path(path).is_file():
+            raise InputError(f"{path}: no such checkpoint")
+    method = Method(name or ("seVAE-CPN" if vae else "end-to-end"), cpn, vae)
+    evaluate_nav([method], presets, runs=runs, config=NavConfig(distance_m=distance, speed=speed), seed=seed,
+                 out=out, sensor_noise=sensor_noise, workers=workers)
+    say((out / "table.md").read_text())
+    say(f"wrote {out / 'table.md'}, {out / 'table.csv'} and {out / 'runs'}/*.png")
+
+
+def register(app: typer.Typer) -> None:
+    """The commands attach to the ``train`` and ``eval`` groups registered by `cli.train`."""

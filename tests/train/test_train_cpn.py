@@ -1,0 +1,78 @@
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cli.main import app
+from depthkit.episodes.build import build_datapoints
+from depthkit.episodes.collect import CollectConfig, collect_episodes
+from depthkit.episodes.latents import LATENT_ARRAYS
+from depthkit.store import create_store, open_store
+from depthkit.store import format as fmt
+from depthkit.train import TrainResult
+from depthkit.train.checkpoint import load_checkpoint
+from depthkit.train.cpn import CPNTrainConfig, load_cpn, roc_auc, step_metrics, train_cpn
+
+
+@pytest.fixture(scope="module")
+def episode_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("episodes") / "ep.zarr"
+    store = create_store(path, height=135, width=240)
+    collect_episodes(store, CollectConfig(preset="dense", episodes=6, episodes_per_world=3, timeout_s=6.0, seed=2))
+    build_datapoints(store, flip=True)
+    return path
+
+
+def test_roc_auc_and_step_metrics_by_hand() -> None:
+    scores = np.array([0.1, 0.4, 0.35, 0.8])
+    labels = np.array([0, 0, 1, 1])
+    assert roc_auc(scores, labels) == pytest.approx(0.75)  # 3 of 4 (pos, neg) pairs ordered right
+    assert roc_auc(np.array([0.5, 0.5]), np.array([0, 1])) == pytest.approx(0.5)
+    assert math.isnan(roc_auc(scores, np.ones(4)))
+    m = step_metrics(np.array([[0.9], [0.2], [0.7]]), np.array([[1.0], [0.0], [0.0]]))
+    assert m["precision"][0] == pytest.approx(0.5) and m["recall"][0] == pytest.approx(1.0)
+    assert m["f1"][0] == pytest.approx(2 / 3)
+
+
+def test_cpn_on_latents_trains_stores_latents_and_resumes(episode_store: Path, trained: TrainResult,
+                                                          tmp_path: Path) -> None:
+    store_path = tmp_path / "ep.zarr"
+    shutil.copytree(episode_store, store_path)
+    base = {"store": str(store_path), "datapoints": "default", "vae": str(trained.checkpoint), "batch": 16,
+            "lr": 1e-3}
+    straight = train_cpn(CPNTrainConfig(out=str(tmp_path / "a"), epochs=2, **base))  # type: ignore[arg-type]
+    for name in ("config.json", "metrics.csv", "loss.png", "last.pt", "best.pt"):
+        assert (straight / name).is_file(), name
+    store = open_store(store_path)
+    for sid in store.shard_ids(fmt.EPISODES):
+        shard = store.shard(sid, fmt.EPISODES)
+        for name in LATENT_ARRAYS:
+            assert shard.array(name).shape == (shard.n_frames, 128)
+    half = train_cpn(CPNTrainConfig(out=str(tmp_path / "b"), epochs=1, **base))  # type: ignore[arg-type]
+    resumed = train_cpn(CPNTrainConfig(out=str(half), epochs=2, resume=True, **base))  # type: ignore[arg-type]
+    a = load_checkpoint(straight / "last.pt", kind="cpn")["model"]
+    b = load_checkpoint(resumed / "last.pt", kind="cpn")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    model, state = load_cpn(straight / "best.pt")
+    assert state["epoch"] >= 1 and not state["end_to_end"]
+    out = model(torch.zeros(3, 128), torch.zeros(3, 6), torch.zeros(3, 15, 4))
+    assert out.shape == (3, 15)
+
+
+def test_end_to_end_baseline_trains_on_images(episode_store: Path, tmp_path: Path) -> None:
+    run = train_cpn(CPNTrainConfig(store=str(episode_store), datapoints="default", vae=None, out=str(tmp_path / "e"),
+                                   epochs=1, batch=16, end_to_end=True, size="135x240"))
+    model, state = load_cpn(run / "last.pt")
+    assert state["end_to_end"] and state["input_size"] == [135, 240]
+    assert model(torch.zeros(2, 1, 135, 240), torch.zeros(2, 6), torch.zeros(2, 15, 4)).shape == (2, 15)
+
+
+def test_cli_needs_vae_or_end_to_end(episode_store: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(app, ["train", "cpn", str(episode_store), "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "--vae" in r.output
