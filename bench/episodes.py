@@ -50,13 +50,17 @@ def main() -> None:
         pos = np.stack([s.position for s in path[:: cfg.timing.substeps_per_frame]] + [path[-1].position])
         hit = collides(world, pos, cfg.robot.radius).any()
         t_coll += time.perf_counter() - t
-        state = RobotState(position=np.array([5.0 + rng.uniform(0, 40), rng.uniform(-20, 20), 1.5])) if hit else path[-1]
+        state = (
+            RobotState(position=np.array([5.0 + rng.uniform(0, 40), rng.uniform(-20, 20), 1.5])) if hit else path[-1]
+        )
         steps += 1
     total = time.perf_counter() - t0
     print(f"collected {steps} steps in a {args.preset} world at 480x270: {steps / total:.1f} steps/s")
     print(f"  render      {t_render / steps * 1e3:7.2f} ms/step ({t_render / total:5.1%})")
-    print(f"  dynamics    {t_dyn / steps * 1e3:7.2f} ms/step ({t_dyn / total:5.1%}, "
-          f"{cfg.timing.substeps_per_action} substeps)")
+    print(
+        f"  dynamics    {t_dyn / steps * 1e3:7.2f} ms/step ({t_dyn / total:5.1%}, "
+        f"{cfg.timing.substeps_per_action} substeps)"
+    )
     print(f"  collision   {t_coll / steps * 1e3:7.2f} ms/step ({t_coll / total:5.1%})")
     r = 2000
     states = rng.normal(size=(r, 6)).astype(np.float32)

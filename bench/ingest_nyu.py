@@ -49,8 +49,10 @@ def main() -> None:
         child.join()
         if child.exitcode != 0:
             raise SystemExit("generating the file failed")
-        print(f"generated {mat.name}: {args.frames} frames 480x640, {mat.stat().st_size / 1e6:.1f} MB "
-              f"in {time.perf_counter() - t:.1f} s")
+        print(
+            f"generated {mat.name}: {args.frames} frames 480x640, {mat.stat().st_size / 1e6:.1f} MB "
+            f"in {time.perf_counter() - t:.1f} s"
+        )
     store_path = tmp / "store.zarr"
     shutil.rmtree(store_path, ignore_errors=True)
     base = maxrss_mb()
@@ -65,8 +67,10 @@ def main() -> None:
     n = sum(s.n_frames for s in store.shards())
     n_obj = sum(len(s.objects()["frame"]) for s in store.shards())
     assert n == result.frames == args.frames
-    print(f"ingested {n} frames into {len(result.written)} shards ({store.meta.height}x{store.meta.width}), "
-          f"{n_obj} objects")
+    print(
+        f"ingested {n} frames into {len(result.written)} shards ({store.meta.height}x{store.meta.width}), "
+        f"{n_obj} objects"
+    )
     print(f"  {n / t_ingest:.1f} frames/s end to end ({t_ingest:.2f} s, of which ~{t_hash:.2f} s hashing the file)")
     print(f"  {n / max(t_ingest - t_hash, 1e-9):.1f} frames/s without the hash")
     print(f"  peak RSS {peak:.0f} MB (after imports {base:.0f} MB, so +{peak - base:.0f} MB for the ingest)")

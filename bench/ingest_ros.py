@@ -60,8 +60,13 @@ def main() -> None:
         hw = (store.meta.height, store.meta.width)
         fitted = [fit_depth(u, hw).astype(np.float32) * np.float32(0.001) for u in unique]
         t = time.perf_counter()
-        with ShardWriter(store, "bench", source=Source("ros", "bench", "0" * 64), sequence="bench",
-                         intrinsics=Intrinsics.from_fov(hw[1], hw[0], 87)) as writer:
+        with ShardWriter(
+            store,
+            "bench",
+            source=Source("ros", "bench", "0" * 64),
+            sequence="bench",
+            intrinsics=Intrinsics.from_fov(hw[1], hw[0], 87),
+        ) as writer:
             for i in range(n):
                 writer.append(fitted[i % len(fitted)], timestamp_ns=i)
             writer.commit()
@@ -78,8 +83,10 @@ def main() -> None:
         slower = min(fps_read, fps_write)
         print(f"(a) rosbags read+deserialize : {fps_read:8.0f} frames/s")
         print(f"(b) store write (270x480)    : {fps_write:8.0f} frames/s")
-        print(f"    ingest end to end        : {fps_ingest:8.0f} frames/s "
-              f"= {fps_ingest / slower:.2f}x the slower stage (target >= 0.80)")
+        print(
+            f"    ingest end to end        : {fps_ingest:8.0f} frames/s "
+            f"= {fps_ingest / slower:.2f}x the slower stage (target >= 0.80)"
+        )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -44,8 +44,11 @@ class NpyDataset(Dataset[dict[str, torch.Tensor]]):
         valid = np.array(a["valid"][i])
         depth = normalize_depth(np.array(a["depth"][i]), valid, 0.001, 10.0)
         weight = thin_weights(np.array(a["instances"][i]), self.thin[i])
-        return {"depth": torch.from_numpy(depth)[None], "valid": torch.from_numpy(valid)[None],
-                "weight": torch.from_numpy(weight)[None]}
+        return {
+            "depth": torch.from_numpy(depth)[None],
+            "valid": torch.from_numpy(valid)[None],
+            "weight": torch.from_numpy(weight)[None],
+        }
 
 
 def rate(loader: DataLoader) -> float:  # type: ignore[type-arg]
@@ -71,8 +74,13 @@ def main() -> None:
     arrays: dict[str, list[np.ndarray]] = {"depth": [], "valid": [], "instances": []}
     for s in range(args.frames // per_seq):
         frames = synthetic_frames(per_seq, seed=s)
-        with ShardWriter(store, f"seq{s}", source=Source("sim", "bench", f"{s:064x}"), sequence=f"seq{s}",
-                         intrinsics=Intrinsics.from_fov(480, 270, 87)) as w:
+        with ShardWriter(
+            store,
+            f"seq{s}",
+            source=Source("sim", "bench", f"{s:064x}"),
+            sequence=f"seq{s}",
+            intrinsics=Intrinsics.from_fov(480, 270, 87),
+        ) as w:
             for i, f in enumerate(frames):
                 w.append(f.depth_m, timestamp_ns=i, instances=f.instances)
                 for k in f.thin_ids:
@@ -92,9 +100,14 @@ def main() -> None:
     print(f"{'workers':>8s} {'store f/s':>10s} {'npy f/s':>10s} {'ratio':>6s}")
     for workers in (0, 2):
         store_loader = make_loader(ds, batch_size=args.batch, workers=workers, seed=0)
-        npy_loader = DataLoader(npy, batch_size=args.batch, shuffle=True, num_workers=workers,
-                                multiprocessing_context="forkserver" if workers else None,
-                                persistent_workers=workers > 0)
+        npy_loader = DataLoader(
+            npy,
+            batch_size=args.batch,
+            shuffle=True,
+            num_workers=workers,
+            multiprocessing_context="forkserver" if workers else None,
+            persistent_workers=workers > 0,
+        )
         r_store = rate(store_loader)
         r_npy = rate(npy_loader)
         print(f"{workers:8d} {r_store:10.0f} {r_npy:10.0f} {r_store / r_npy:6.2f}")

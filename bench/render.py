@@ -35,8 +35,11 @@ def baseline_scene(pr: Any, world: World, intr: Intrinsics) -> tuple[Any, Any, d
         prims = []
         for s in obj.shapes:
             v, f = s.mesh(np.stack([lo, hi])) if s.kind == "halfspace" else s.mesh()
-            prims.append(pr.Primitive(positions=v.astype(np.float32), indices=f.astype(np.uint32),
-                                      mode=pr.constants.GLTF.TRIANGLES))
+            prims.append(
+                pr.Primitive(
+                    positions=v.astype(np.float32), indices=f.astype(np.uint32), mode=pr.constants.GLTF.TRIANGLES
+                )
+            )
         node = scene.add(pr.Mesh(prims))
         seg[node] = (id_colors(np.array([obj.instance]))[0, :3] * 255.0).round()
     cam = pr.IntrinsicsCamera(intr.fx, intr.fy, intr.cx + 0.5, intr.cy + 0.5, znear=0.05, zfar=MAX_DEPTH)
@@ -105,8 +108,10 @@ def main() -> None:
     print(f"  pyrender, one node per object (SEG)     {fps_base:8.1f}   1.00x")
     print(f"  depthkit merged tiles, no culling       {fps_uncut:8.1f}   {fps_uncut / fps_base:5.2f}x")
     print(f"  depthkit merged tiles, culled (default) {fps_ours:8.1f}   {fps_ours / fps_base:5.2f}x")
-    print(f"\nids equal to the baseline's on {100 * agree:.4f} % of pixels ({differ} differ); "
-          f"culling changes no pixel: {same}")
+    print(
+        f"\nids equal to the baseline's on {100 * agree:.4f} % of pixels ({differ} differ); "
+        f"culling changes no pixel: {same}"
+    )
     print(f"(best of {args.rounds} alternating rounds)")
     ours.close()
     uncut.close()

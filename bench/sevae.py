@@ -36,8 +36,13 @@ def build_store(root: Path, frames: int, height: int, width: int) -> Path:
     per_seq = 128
     for s in range(max(1, frames // per_seq)):
         fr = synthetic_frames(per_seq, height, width, seed=s)
-        with ShardWriter(store, f"seq{s}", source=Source("sim", "bench", f"{s:064x}"), sequence=f"seq{s}",
-                         intrinsics=Intrinsics.from_fov(width, height, 87)) as w:
+        with ShardWriter(
+            store,
+            f"seq{s}",
+            source=Source("sim", "bench", f"{s:064x}"),
+            sequence=f"seq{s}",
+            intrinsics=Intrinsics.from_fov(width, height, 87),
+        ) as w:
             for i, f in enumerate(fr):
                 w.append(f.depth_m, timestamp_ns=i, instances=f.instances)
                 for k in f.thin_ids:
@@ -107,9 +112,11 @@ def main() -> None:
     t = time.perf_counter()
     store = build_store(tmp, args.frames, *size)
     ds = StoreDataset(store, split=None, flip=True)
-    print(f"store: {len(ds)} frames {size[0]}x{size[1]} built in {time.perf_counter() - t:.1f} s; device {device}"
-          f"{' (' + torch.cuda.get_device_name() + ')' if device.type == 'cuda' else ''}, "
-          f"torch threads {torch.get_num_threads()}")
+    print(
+        f"store: {len(ds)} frames {size[0]}x{size[1]} built in {time.perf_counter() - t:.1f} s; device {device}"
+        f"{' (' + torch.cuda.get_device_name() + ')' if device.type == 'cuda' else ''}, "
+        f"torch threads {torch.get_num_threads()}"
+    )
     plain = StoreDataset(store, split=None, flip=False)
     items = [plain[i] for i in range(len(plain))]
     data = {k: torch.stack([it[k] for it in items]) for k in ("depth", "valid", "weight")}
@@ -139,8 +146,10 @@ def main() -> None:
             enc.encode(x)
             sync(device)
             times.append(time.perf_counter() - t)
-    print(f"encoder latency at batch 1: median {1e3 * statistics.median(times):.2f} ms, "
-          f"p90 {1e3 * sorted(times)[int(0.9 * len(times))]:.2f} ms over {args.repeats} runs")
+    print(
+        f"encoder latency at batch 1: median {1e3 * statistics.median(times):.2f} ms, "
+        f"p90 {1e3 * sorted(times)[int(0.9 * len(times))]:.2f} ms over {args.repeats} runs"
+    )
 
 
 if __name__ == "__main__":

@@ -45,14 +45,18 @@ def main() -> None:
     inst = np.stack([f.instances for f in frames])
     depth, valid = quantize_depth(depth_m, 0.001, 10.0)
     raw_depth = depth.nbytes
-    print(f"{n} frames 270x480, {raw_depth / 1e6:.1f} MB of uint16 depth, "
-          f"{(~valid).mean() * 100:.1f}% invalid pixels")
+    print(f"{n} frames 270x480, {raw_depth / 1e6:.1f} MB of uint16 depth, {(~valid).mean() * 100:.1f}% invalid pixels")
 
     # --- writes (depth + valid + instances in every format) ---------------------------
     store = create_store(tmp / "s.zarr")
     t = time.perf_counter()
-    with ShardWriter(store, "bench", source=Source("sim", "bench", "0" * 64), sequence="bench",
-                     intrinsics=Intrinsics.from_fov(480, 270, 87)) as w:
+    with ShardWriter(
+        store,
+        "bench",
+        source=Source("sim", "bench", "0" * 64),
+        sequence="bench",
+        intrinsics=Intrinsics.from_fov(480, 270, 87),
+    ) as w:
         for i in range(n):
             w.append(depth_m[i], timestamp_ns=i, instances=inst[i])
         w.commit()
@@ -73,8 +77,10 @@ def main() -> None:
     t_npy = time.perf_counter() - t
 
     print("\nwrite (depth + valid + instances)      frames/s   depth ratio   vs h5py gzip")
-    print(f"  depthkit store (zstd 1)              {n / t_store:8.0f}   {raw_depth / depth_bytes:8.2f}x   "
-          f"{t_h5 / t_store:6.2f}x faster")
+    print(
+        f"  depthkit store (zstd 1)              {n / t_store:8.0f}   {raw_depth / depth_bytes:8.2f}x   "
+        f"{t_h5 / t_store:6.2f}x faster"
+    )
     print(f"  h5py gzip+shuffle                    {n / t_h5:8.0f}   {raw_depth / h5_depth:8.2f}x   1.00x")
     print(f"  np.save                              {n / t_npy:8.0f}   {1.0:8.2f}x   {t_h5 / t_npy:6.2f}x faster")
 
@@ -121,8 +127,15 @@ def main() -> None:
     for name, codec in candidates.items():
         p = tmp / f"codec-{abs(hash(name))}.zarr"
         t = time.perf_counter()
-        a = zarr.create_array(str(p), shape=depth.shape, chunks=(1, 270, 480), shards=(64, 270, 480),
-                              dtype="uint16", compressors=codec, fill_value=0)
+        a = zarr.create_array(
+            str(p),
+            shape=depth.shape,
+            chunks=(1, 270, 480),
+            shards=(64, 270, 480),
+            dtype="uint16",
+            compressors=codec,
+            fill_value=0,
+        )
         for s in range(0, n, 64):
             write_block(a, s // 64, depth[s : s + 64])
         dt = time.perf_counter() - t

@@ -60,8 +60,10 @@ def main() -> None:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     rng = np.random.default_rng(0)
-    print(f"thin_weights at {H}x{W}, one core; frames/s as wall / CPU time (target >= 2000); "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(
+        f"thin_weights at {H}x{W}, one core; frames/s as wall / CPU time (target >= 2000); "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
+    )
     print(f"{'instances':>10} {'1 image/call':>16} {'64 images/call':>16} {'64, out= reused':>16}")
     for n_inst in (1, 5, 10, 25, 50):
         maps, thin = instance_maps(64, n_inst, rng)

@@ -5,20 +5,28 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from functools import wraps
-from typing import ParamSpec, TypeVar
+from typing import TYPE_CHECKING, ParamSpec, TypeGuard, TypeVar
 
 import typer
 
 from depthkit.errors import DepthkitError
 
+if TYPE_CHECKING:
+    from depthkit.data.splits import Side
+
 P = ParamSpec("P")
 R = TypeVar("R")
 
-__all__ = ["user_errors", "say"]
+__all__ = ["is_side", "say", "user_errors"]
 
 
 def say(message: str) -> None:
     typer.echo(message)
+
+
+def is_side(value: str) -> TypeGuard[Side]:
+    """Whether a ``--side`` value names a side of a split, ``train`` or ``val``."""
+    return value in ("train", "val")
 
 
 def user_errors(func: Callable[P, R]) -> Callable[P, R]:

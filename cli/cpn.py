@@ -37,8 +37,20 @@ def cpn(
 
     if end_to_end == (vae is not None):
         raise InputError(f"{out}: give --vae CKPT for the CPN, or --end-to-end for the baseline (not both)")
-    cfg = CPNTrainConfig(store=store, datapoints=datapoints, vae=vae, out=str(out), epochs=epochs, batch=batch,
-                         lr=lr, val=val, seed=seed, resume=resume, end_to_end=end_to_end, size=size)
+    cfg = CPNTrainConfig(
+        store=store,
+        datapoints=datapoints,
+        vae=vae,
+        out=str(out),
+        epochs=epochs,
+        batch=batch,
+        lr=lr,
+        val=val,
+        seed=seed,
+        resume=resume,
+        end_to_end=end_to_end,
+        size=size,
+    )
     run = train_cpn(cfg, say=say)
     say(f"checkpoints: {run / 'last.pt'}, {run / 'best.pt'}")
 
@@ -72,8 +84,16 @@ def nav(
         if path is not None and path != "oracle" and not Path(path).is_file():
             raise InputError(f"{path}: no such checkpoint")
     method = Method(name or ("seVAE-CPN" if vae else "end-to-end"), cpn, vae)
-    evaluate_nav([method], presets, runs=runs, config=NavConfig(distance_m=distance, speed=speed), seed=seed,
-                 out=out, sensor_noise=sensor_noise, workers=workers)
+    evaluate_nav(
+        [method],
+        presets,
+        runs=runs,
+        config=NavConfig(distance_m=distance, speed=speed),
+        seed=seed,
+        out=out,
+        sensor_noise=sensor_noise,
+        workers=workers,
+    )
     say((out / "table.md").read_text())
     say(f"wrote {out / 'table.md'}, {out / 'table.csv'} and {out / 'runs'}/*.png")
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, cast
 
 import typer
 
-from cli.common import say, user_errors
+from cli.common import is_side, say, user_errors
 from depthkit.data import export_split, make_split, split_table
+from depthkit.data.export import DepthDtype, Format
 from depthkit.label.weights import WeightConfig
 from depthkit.store import open_store
 
@@ -37,8 +38,10 @@ def register(app: typer.Typer) -> None:
         say(f"split {sp.name!r} of {store} (val {val:.0%}, by {by}):")
         say(f"  {'kind':10s} {'train':>8s} {'val':>8s} {'train lab.':>10s} {'val lab.':>9s} {'val %':>7s} {'off':>7s}")
         for r in split_table(s, sp):
-            say(f"  {r['kind']:10s} {r['train']:8d} {r['val']:8d} {r['train_labeled']:10d} {r['val_labeled']:9d} "
-                f"{r['val_ratio'] * 100:6.1f}% {r['off_target'] * 100:+6.1f}%")
+            say(
+                f"  {r['kind']:10s} {r['train']:8d} {r['val']:8d} {r['train_labeled']:10d} {r['val_labeled']:9d} "
+                f"{r['val_ratio'] * 100:6.1f}% {r['off_target'] * 100:+6.1f}%"
+            )
 
     @app.command()
     @user_errors
@@ -57,9 +60,16 @@ def register(app: typer.Typer) -> None:
         """Export one side of a split with depth, valid, weights, instances and index."""
         from depthkit.data.errors import DataError
 
-        if side not in ("train", "val"):
+        if not is_side(side):
             raise DataError(f"{out}: --side must be train or val, got {side!r}")
-        path = export_split(open_store(store), out, split=split, side=side,  # type: ignore[arg-type]
-                            format=format, depth_dtype=depth,  # type: ignore[arg-type]
-                            weights=WeightConfig(w_const, nu_min, p_min), overwrite=overwrite)
+        path = export_split(
+            open_store(store),
+            out,
+            split=split,
+            side=side,
+            format=cast(Format, format),  # export_split validates format and depth
+            depth_dtype=cast(DepthDtype, depth),
+            weights=WeightConfig(w_const, nu_min, p_min),
+            overwrite=overwrite,
+        )
         say(f"wrote {path}")

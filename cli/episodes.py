@@ -35,8 +35,15 @@ def collect(
     from depthkit.episodes.collect import CollectConfig, collect_episodes
     from depthkit.episodes.dynamics import RobotConfig, Timing
 
-    cfg = CollectConfig(preset=preset, episodes=episodes, seed=seed, timeout_s=timeout, episodes_per_world=per_world,
-                        timing=Timing(horizon=horizon, v_max=v_max), robot=RobotConfig(radius=radius))
+    cfg = CollectConfig(
+        preset=preset,
+        episodes=episodes,
+        seed=seed,
+        timeout_s=timeout,
+        episodes_per_world=per_world,
+        timing=Timing(horizon=horizon, v_max=v_max),
+        robot=RobotConfig(radius=radius),
+    )
     ids = collect_episodes(create_store(store, exist_ok=True), cfg, backend=backend, replace=replace, say=say)
     say(f"{len(ids)} episode shard(s) in {store}: {', '.join(ids)}")
 
@@ -70,8 +77,10 @@ def stats(
     if as_json:
         say(json.dumps(s, indent=2))
         return
-    say(f"{s['episodes']} episodes in {s['episode_shards']} world(s), {s['steps']} steps, "
-        f"collision rate {s['collision_rate']:.0%}, length {s['length_mean']} ({s['length_min']}..{s['length_max']})")
+    say(
+        f"{s['episodes']} episodes in {s['episode_shards']} world(s), {s['steps']} steps, "
+        f"collision rate {s['collision_rate']:.0%}, length {s['length_mean']} ({s['length_min']}..{s['length_max']})"
+    )
     for name, d in s["datapoint_sets"].items():
         say(f"  datapoints {name!r}: {d['datapoints']}, positive ratio {d['positive_ratio']:.3f}, T = {d['horizon']}")
 

@@ -42,7 +42,8 @@ def register(app: typer.Typer) -> None:
         """NYU Depth v2 labeled set: one shard per scene, objects with class names."""
         from depthkit.ingest.nyu import ingest_nyu
 
-        result = ingest_nyu(store, mat, splits=splits, depth=depth.value, fit=fit.value, frames=frames,
-                            replace=replace)
-        say(f"{mat}: {result.scenes} scene(s); wrote {len(result.written)} shard(s), {result.frames} frames; "
-            f"{len(result.skipped)} already in {store}")
+        result = ingest_nyu(store, mat, splits=splits, depth=depth.value, fit=fit.value, frames=frames, replace=replace)
+        say(
+            f"{mat}: {result.scenes} scene(s); wrote {len(result.written)} shard(s), {result.frames} frames; "
+            f"{len(result.skipped)} already in {store}"
+        )

@@ -41,6 +41,14 @@ def register(app: typer.Typer) -> None:
         """Render simulated worlds (depth + instance ids, thin obstacles labeled) into a store."""
         from depthkit.ingest.sim import ingest_sim
 
-        ids = ingest_sim(store, preset=preset.value, worlds=worlds, frames_per_world=frames_per_world, seed=seed,
-                         sensor_noise=sensor_noise, backend=backend.value, replace=replace)
+        ids = ingest_sim(
+            store,
+            preset=preset.value,
+            worlds=worlds,
+            frames_per_world=frames_per_world,
+            seed=seed,
+            sensor_noise=sensor_noise,
+            backend=backend.value,
+            replace=replace,
+        )
         say(f"{len(ids)} shard(s) in {store}: {', '.join(ids)}")

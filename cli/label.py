@@ -11,8 +11,9 @@ from cli.common import say, user_errors
 
 __all__ = ["label_app", "register"]
 
-label_app = typer.Typer(help="Thin-obstacle labels: decide from width, propose, round-trip with CVAT.",
-                        no_args_is_help=True)
+label_app = typer.Typer(
+    help="Thin-obstacle labels: decide from width, propose, round-trip with CVAT.", no_args_is_help=True
+)
 
 
 @label_app.command("auto")
@@ -21,8 +22,9 @@ def auto(
     store: Annotated[str, typer.Argument(help="Store path")],
     max_width_m: Annotated[float, typer.Option("--max-width-m", help="Thin below this cross-section (m)")] = 0.05,
     shard: Annotated[str | None, typer.Option("--shard", help="Only this shard")] = None,
-    propose_: Annotated[bool, typer.Option("--propose/--no-propose",
-                                           help="Also propose thin structures on unlabeled real frames")] = False,
+    propose_: Annotated[
+        bool, typer.Option("--propose/--no-propose", help="Also propose thin structures on unlabeled real frames")
+    ] = False,
     min_pixels: Annotated[int, typer.Option("--min-pixels", help="Smallest proposal in pixels")] = 40,
 ) -> None:
     """Set objects' thin flag from their measured width (sim objects keep their true width)."""
@@ -35,10 +37,15 @@ def auto(
     with make_progress() as progress:
         task = progress.add_task("label auto", total=n * (2 if propose_ else 1), rate="")
         report = label_auto(s, max_width_m, shard, on_shard=lambda _sid: progress.advance(task))
-        proposed = propose(s, max_width_m, shard, min_pixels=min_pixels,
-                           on_shard=lambda _sid: progress.advance(task)) if propose_ else None
-    say(f"{s.path}: {report.total('thin')} thin of {report.total('objects')} objects in "
-        f"{len(report.shards)} shards ({report.total('rewritten')} rewritten)")
+        proposed = (
+            propose(s, max_width_m, shard, min_pixels=min_pixels, on_shard=lambda _sid: progress.advance(task))
+            if propose_
+            else None
+        )
+    say(
+        f"{s.path}: {report.total('thin')} thin of {report.total('objects')} objects in "
+        f"{len(report.shards)} shards ({report.total('rewritten')} rewritten)"
+    )
     if proposed is not None:
         say(f"  {proposed.total('proposals')} proposals on {proposed.total('frames')} unlabeled real frames")
 

@@ -35,7 +35,9 @@ cpn.register(app)
 
 @app.command()
 @user_errors
-def demo(out: Annotated[Path, typer.Argument(help="Folder for the demo's store and pictures")] = Path("demo-out")) -> None:
+def demo(
+    out: Annotated[Path, typer.Argument(help="Folder for the demo's store and pictures")] = Path("demo-out"),
+) -> None:
     """Run the pipeline on built-in data and show where the results are."""
     from depthkit.demo import run_demo
 

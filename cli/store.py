@@ -41,16 +41,20 @@ def register(app: typer.Typer) -> None:
         if as_json:
             say(json.dumps(summary, indent=2))
             return
-        say(f"{summary['path']}: {summary['format']} v{summary['version']}, "
-            f"{summary['height']}x{summary['width']}, max depth {summary['max_depth_m']} m")
+        say(
+            f"{summary['path']}: {summary['format']} v{summary['version']}, "
+            f"{summary['height']}x{summary['width']}, max depth {summary['max_depth_m']} m"
+        )
         say(f"  {summary['shards']} shards, {summary['frames']} frames, {summary['labeled_frames']} labeled")
         for kind, k in sorted(summary["kinds"].items()):
             say(f"  {kind:10s} {k['shards']:5d} shards {k['frames']:8d} frames {k['labeled_frames']:8d} labeled")
         mb = summary["bytes_on_disk"] / 1e6
         say(f"  {mb:.1f} MB on disk, compression x{summary['compression_ratio']}")
         if summary["stale_staging"]:
-            say(f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
-                "safe to delete when no ingest runs)")
+            say(
+                f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
+                "safe to delete when no ingest runs)"
+            )
 
     @app.command()
     @user_errors

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from cli.common import say, user_errors
+from cli.common import is_side, say, user_errors
 
 __all__ = ["eval_app", "register", "train_app"]
 
@@ -36,13 +36,20 @@ def sevae(
     With --resume the run's own config.json supplies every option not given again."""
     from depthkit.train import SeVAEConfig, resume_config, train_sevae
 
-    given = {"split": split, "epochs": epochs, "batch": batch, "lr": lr, "beta": beta, "size": size, "seed": seed,
-             "workers": workers}
-    changes: dict[str, object] = {k: v for k, v in given.items() if v is not None}
+    given = {
+        "split": split,
+        "epochs": epochs,
+        "batch": batch,
+        "lr": lr,
+        "beta": beta,
+        "size": size,
+        "seed": seed,
+        "workers": workers,
+    }
+    changes: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if vanilla:
         changes["vanilla"] = True
-    config = (resume_config(out, store=store, **changes) if resume
-              else SeVAEConfig(store=store, out=str(out), **changes))  # type: ignore[arg-type]
+    config = resume_config(out, store=store, **changes) if resume else SeVAEConfig(store=store, out=str(out), **changes)
     result = train_sevae(config, say=say)
     say(f"checkpoint: {result.checkpoint}")
 
@@ -62,10 +69,18 @@ def recon(
     from depthkit.errors import InputError
     from depthkit.eval import evaluate_recon
 
-    if side not in ("train", "val"):
+    if not is_side(side):
         raise InputError(f"--side must be train or val, got {side!r}")
-    result = evaluate_recon(store, split=split, side=side, checkpoints=checkpoint or [], fft=fft,  # type: ignore[arg-type]
-                            out=out, size=size, say=say)
+    result = evaluate_recon(
+        store,
+        split=split,
+        side=side,
+        checkpoints=checkpoint or [],
+        fft=fft,
+        out=out,
+        size=size,
+        say=say,
+    )
     for f in result.files:
         say(f"wrote {f}")
 

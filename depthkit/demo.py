@@ -76,8 +76,10 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     propose(store)
     made["preview"] = preview(store, out / "preview.png", n=12)
     summary = summarize(store)
-    say(f"    {summary['frames']} frames in {summary['shards']} shards, {summary['labeled_frames']} labeled; "
-        f"picture: {made['preview']}")
+    say(
+        f"    {summary['frames']} frames in {summary['shards']} shards, {summary['labeled_frames']} labeled; "
+        f"picture: {made['preview']}"
+    )
 
     say("3/7 split and export")
     split = make_split(store, val=0.25)
@@ -89,18 +91,32 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     runs = {}
     for name, vanilla in (("sevae", False), ("vae", True)):
         run = out / "runs" / name
-        cfg = SeVAEConfig(store=str(store_path), out=str(run), epochs=n.sevae_epochs, batch=16, lr=n.sevae_lr,
-                          size=n.sevae_size, vanilla=vanilla, workers=0, resume=(run / "last.pt").exists())
+        cfg = SeVAEConfig(
+            store=str(store_path),
+            out=str(run),
+            epochs=n.sevae_epochs,
+            batch=16,
+            lr=n.sevae_lr,
+            size=n.sevae_size,
+            vanilla=vanilla,
+            workers=0,
+            resume=(run / "last.pt").exists(),
+        )
         runs[name] = train_sevae(cfg, say=lambda _m: None).checkpoint
-    recon = evaluate_recon(store_path, split="default", side="val", checkpoints=[runs["sevae"], runs["vae"]],
-                           fft=True, out=out / "recon")
+    recon = evaluate_recon(
+        store_path, split="default", side="val", checkpoints=[runs["sevae"], runs["vae"]], fft=True, out=out / "recon"
+    )
     say(recon.markdown)
     made["recon"] = out / "recon"
 
     say("5/7 collision episodes in a dense world")
     episodes = create_store(out / "episodes.zarr", exist_ok=True)
-    collect_episodes(episodes, CollectConfig(preset="dense", episodes=n.episodes, episodes_per_world=n.episodes,
-                                             timeout_s=n.episode_timeout_s))
+    collect_episodes(
+        episodes,
+        CollectConfig(
+            preset="dense", episodes=n.episodes, episodes_per_world=n.episodes, timeout_s=n.episode_timeout_s
+        ),
+    )
     build_datapoints(episodes, flip=True, balance_ratio=0.3)
     stats = episode_stats(episodes)
     say(f"    {stats['episodes']} episodes, {stats['steps']} steps, collision rate {stats['collision_rate']:.0%}")
@@ -108,14 +124,29 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
 
     say("6/7 CPN on the seVAE latents")
     cpn_dir = out / "runs" / "cpn"
-    cpn_run = train_cpn(CPNTrainConfig(store=str(out / "episodes.zarr"), datapoints="default", vae=str(runs["sevae"]),
-                                       out=str(cpn_dir), epochs=n.cpn_epochs, batch=32, lr=1e-3,
-                                       resume=(cpn_dir / "last.pt").exists()), say=say)
+    cpn_run = train_cpn(
+        CPNTrainConfig(
+            store=str(out / "episodes.zarr"),
+            datapoints="default",
+            vae=str(runs["sevae"]),
+            out=str(cpn_dir),
+            epochs=n.cpn_epochs,
+            batch=32,
+            lr=1e-3,
+            resume=(cpn_dir / "last.pt").exists(),
+        ),
+        say=say,
+    )
     made["cpn"] = cpn_run
 
     say("7/7 a closed-loop flight with seVAE + CPN")
-    evaluate_nav([Method("seVAE-CPN", str(cpn_run / "best.pt"), str(runs["sevae"]))], ["sparse"], runs=1,
-                 config=NavConfig(distance_m=n.nav_distance_m), out=out / "nav")
+    evaluate_nav(
+        [Method("seVAE-CPN", str(cpn_run / "best.pt"), str(runs["sevae"]))],
+        ["sparse"],
+        runs=1,
+        config=NavConfig(distance_m=n.nav_distance_m),
+        out=out / "nav",
+    )
     made["nav"] = out / "nav"
     say((out / "nav" / "table.md").read_text().splitlines()[2])
     say("")

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 __all__ = [
     "DepthkitError",
+    "InputError",
+    "ShardExistsError",
     "StoreError",
     "StoreNotFoundError",
     "StoreVersionError",
-    "ShardExistsError",
-    "InputError",
 ]
 
 

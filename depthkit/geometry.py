@@ -65,9 +65,7 @@ def _crop_box(src_h: int, src_w: int, out_h: int, out_w: int, fit: Fit) -> tuple
     return (src_h - h) // 2, 0, h, src_w
 
 
-def fit_intrinsics(
-    intr: Intrinsics, src_hw: tuple[int, int], out_hw: tuple[int, int], fit: Fit = "crop"
-) -> Intrinsics:
+def fit_intrinsics(intr: Intrinsics, src_hw: tuple[int, int], out_hw: tuple[int, int], fit: Fit = "crop") -> Intrinsics:
     """Intrinsics after `fit_frame` with the same arguments."""
     y0, x0, h, w = _crop_box(*src_hw, *out_hw, fit)
     sy, sx = out_hw[0] / h, out_hw[1] / w
@@ -98,14 +96,8 @@ def _argmin_depth(depth: np.ndarray, out_h: int, out_w: int) -> tuple[np.ndarray
     d = np.where(depth > 0, depth, np.inf).astype(np.float32)
     keys = d.view(np.uint32).astype(np.uint64) << np.uint64(32)
     keys |= np.arange(h * w, dtype=np.uint64).reshape(h, w)
-    if out_h <= h:
-        keys = np.minimum.reduceat(keys, _bounds(h, out_h), axis=0)
-    else:
-        keys = keys[_centres(h, out_h)]
-    if out_w <= w:
-        keys = np.minimum.reduceat(keys, _bounds(w, out_w), axis=1)
-    else:
-        keys = keys[:, _centres(w, out_w)]
+    keys = np.minimum.reduceat(keys, _bounds(h, out_h), axis=0) if out_h <= h else keys[_centres(h, out_h)]
+    keys = np.minimum.reduceat(keys, _bounds(w, out_w), axis=1) if out_w <= w else keys[:, _centres(w, out_w)]
     index = (keys & np.uint64(0xFFFFFFFF)).astype(np.intp)
     best = (keys >> np.uint64(32)).astype(np.uint32).view(np.float32)
     return index, best
@@ -175,9 +167,7 @@ def _min_footprints(a: np.ndarray, n_out: int, axis: int) -> np.ndarray:
     return out if axis == 0 else np.ascontiguousarray(out.T)
 
 
-def fit_depth(
-    depth: np.ndarray, out_hw: tuple[int, int], *, fit: Fit = "crop"
-) -> np.ndarray:
+def fit_depth(depth: np.ndarray, out_hw: tuple[int, int], *, fit: Fit = "crop") -> np.ndarray:
     """Closest valid depth per output footprint, as `fit_frame` with ``resample="mindepth"``.
 
     Depth only (no instances or colour to follow), in the input's own dtype and units, so

@@ -14,8 +14,14 @@ from depthkit.store.store import Store
 __all__ = ["frame_tiles", "preview", "weight_tile"]
 
 
-def weight_tile(depth_m: np.ndarray, valid: np.ndarray, instances: np.ndarray, thin_ids: list[int],
-                max_depth_m: float, config: WeightConfig | None = None) -> tuple[np.ndarray, float]:
+def weight_tile(
+    depth_m: np.ndarray,
+    valid: np.ndarray,
+    instances: np.ndarray,
+    thin_ids: list[int],
+    max_depth_m: float,
+    config: WeightConfig | None = None,
+) -> tuple[np.ndarray, float]:
     """The seVAE weights ν as a heat map over grey depth, thin instances outlined; (RGB, max ν)."""
     cfg = config or WeightConfig()
     nu = thin_weights(instances, thin_ids, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
@@ -41,11 +47,14 @@ def frame_tiles(store: Store, shard_id: str, frame: int, tile_height: int) -> li
     sel = (obj["frame"] == frame) & obj["thin"].astype(bool)
     thin_ids = [int(i) for i in obj["instance"][sel]]
     tiles = [
-        viz.label_tile(viz.resize(viz.colorize_depth(depth, store.meta.max_depth_m, valid), tile_height),
-                       f"{shard_id}[{frame}] depth"),
+        viz.label_tile(
+            viz.resize(viz.colorize_depth(depth, store.meta.max_depth_m, valid), tile_height),
+            f"{shard_id}[{frame}] depth",
+        ),
         viz.label_tile(viz.resize(viz.colorize_mask(valid), tile_height), "valid"),
-        viz.label_tile(viz.resize(viz.colorize_instances(inst, thin_ids), tile_height),
-                       f"instances ({len(thin_ids)} thin)"),
+        viz.label_tile(
+            viz.resize(viz.colorize_instances(inst, thin_ids), tile_height), f"instances ({len(thin_ids)} thin)"
+        ),
     ]
     heat, top = weight_tile(depth, valid, inst, thin_ids, store.meta.max_depth_m)
     tiles.append(viz.label_tile(viz.resize(heat, tile_height), f"weights nu (max {top:.0f})"))

@@ -74,7 +74,7 @@ def synthetic_frames(
             # vertical rod: |x*z - rx| < rw/2, within the visible height
             hit = (np.abs(xs * z - rx) < rw / 2) & (z < depth)
             # make rods at least a pixel wide so they exist in the image
-            col = int(round(rx / z * fx + (width - 1) / 2))
+            col = round(rx / z * fx + (width - 1) / 2)
             if 0 <= col < width:
                 hit[:, col] |= z < depth[:, col]
             depth[hit] = z

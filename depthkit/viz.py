@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["colorize_depth", "colorize_mask", "colorize_instances", "colorize_heat", "label_tile", "grid", "save_png"]
+__all__ = ["colorize_depth", "colorize_heat", "colorize_instances", "colorize_mask", "grid", "label_tile", "save_png"]
 
 
 def colorize_depth(depth_m: np.ndarray, max_depth_m: float, valid: np.ndarray | None = None) -> np.ndarray:
@@ -72,7 +72,9 @@ def label_tile(rgb: np.ndarray, text: str) -> np.ndarray:
     out = np.ascontiguousarray(rgb.copy())
     scale = min(max(0.35, out.shape[0] / 400), 0.6)
     cv2.putText(out, text, (4, int(14 * scale / 0.35)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(out, text, (4, int(14 * scale / 0.35)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        out, text, (4, int(14 * scale / 0.35)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA
+    )
     return out
 
 

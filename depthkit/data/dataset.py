@@ -117,27 +117,57 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             self._cache.popitem(last=False)
         return entry
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        shard_index, frame = (int(v) for v in self.refs[i])
-        entry = self._block(shard_index, frame // FRAMES_PER_SHARD)
-        j = frame % FRAMES_PER_SHARD
-        valid = entry["valid"][j]
-        inst = entry["instances"][j]
-        depth = normalize_depth(entry["depth"][j], valid, self.meta.depth_unit_m, self.meta.max_depth_m)
-        w = self.weights
-        weight = thin_weights(inst, entry["thin"][j], w_const=w.w_const, nu_min=w.nu_min, p_min=w.p_min)
-        item = {
-            "depth": torch.from_numpy(depth)[None],
-            "valid": torch.from_numpy(np.ascontiguousarray(valid))[None],
-            "weight": torch.from_numpy(weight)[None],
-            "index": torch.tensor([shard_index, frame]),
-            "flipped": torch.tensor(False),
+    def gather(self, indices: list[int] | np.ndarray) -> dict[str, torch.Tensor]:
+        """A whole batch at once: each block decoded once, weights and normalisation vectorised."""
+        refs = self.refs[np.asarray(indices, dtype=np.int64)]
+        n = len(refs)
+        h, w = self.meta.height, self.meta.width
+        units = np.empty((n, h, w), np.uint16)
+        valid = np.empty((n, h, w), bool)
+        inst = np.empty((n, h, w), np.uint16)
+        thin: list[np.ndarray] = []
+        for k, (shard_index, frame) in enumerate(refs):
+            entry = self._block(int(shard_index), int(frame) // FRAMES_PER_SHARD)
+            j = int(frame) % FRAMES_PER_SHARD
+            units[k], valid[k], inst[k] = entry["depth"][j], entry["valid"][j], entry["instances"][j]
+            thin.append(entry["thin"][j])
+        cfg = self.weights
+        weight = thin_weights(inst, thin, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
+        batch = {
+            "depth": torch.from_numpy(normalize_depth(units, valid, self.meta.depth_unit_m, self.meta.max_depth_m))[
+                :, None
+            ],
+            "valid": torch.from_numpy(valid)[:, None],
+            "weight": torch.from_numpy(weight)[:, None],
+            "index": torch.from_numpy(refs.copy()),
+            "flipped": torch.zeros(n, dtype=torch.bool),
         }
         if self.with_instances:
-            item["instances"] = torch.from_numpy(inst.astype(np.int32))
-        if self.flip and bool(torch.rand(()) < 0.5):
-            item = flip_item(item)
-        return item
+            batch["instances"] = torch.from_numpy(inst.astype(np.int32))
+        if self.flip:
+            mirror = torch.rand(n) < 0.5
+            if mirror.any():
+                for key in ("depth", "valid", "weight", "instances"):
+                    if key in batch:
+                        batch[key][mirror] = torch.flip(batch[key][mirror], dims=(-1,))
+                batch["flipped"] = mirror
+        return batch
+
+    def __getitems__(self, indices: list[int]) -> dict[str, torch.Tensor]:
+        """Batched fetching for DataLoader (use `collate_batch` as its ``collate_fn``)."""
+        return self.gather(indices)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return {k: v[0] for k, v in self.gather([i]).items()}
+
+
+def collate_batch(batch: Any) -> Any:
+    """collate_fn for datasets whose ``__getitems__`` already returns a stacked batch."""
+    if isinstance(batch, dict):
+        return batch
+    from torch.utils.data import default_collate
+
+    return default_collate(batch)
 
 
 class ExportDataset(Dataset[dict[str, torch.Tensor]]):

@@ -14,7 +14,7 @@ import os
 import shutil
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import h5py
 import numpy as np
@@ -36,8 +36,9 @@ Format = Literal["hdf5", "zarr"]
 DepthDtype = Literal["uint16", "float32"]
 
 
-def _attrs(store: Store, split: str, side: Side, depth_dtype: DepthDtype, shard_ids: list[str], cfg: WeightConfig,
-           n: int) -> dict[str, Any]:
+def _attrs(
+    store: Store, split: str, side: Side, depth_dtype: DepthDtype, shard_ids: list[str], cfg: WeightConfig, n: int
+) -> dict[str, Any]:
     m = store.meta
     return {
         "format": "depthkit.export",
@@ -111,11 +112,17 @@ def export_split(
                     if depth_dtype == "float32":
                         depth = depth.astype(np.float32) * np.float32(store.meta.depth_unit_m)
                     m = len(picks)
-                    sink.write(row, {
-                        "depth": depth, "valid": blk["valid"][local], "weight": weight, "instances": inst,
-                        "index": np.stack([np.full(m, k), picks], axis=1).astype(np.int32),
-                        "intrinsics": np.tile(np.asarray([intr.fx, intr.fy, intr.cx, intr.cy], np.float32), (m, 1)),
-                    })
+                    sink.write(
+                        row,
+                        {
+                            "depth": depth,
+                            "valid": blk["valid"][local],
+                            "weight": weight,
+                            "instances": inst,
+                            "index": np.stack([np.full(m, k), picks], axis=1).astype(np.int32),
+                            "intrinsics": np.tile(np.asarray([intr.fx, intr.fy, intr.cx, intr.cy], np.float32), (m, 1)),
+                        },
+                    )
                     row += m
                     progress.advance(task, m)
         if out.exists():
@@ -131,27 +138,42 @@ def export_split(
 
 
 class _Sink:
-    def __init__(self, path: Path, format: Format, n: int, hw: tuple[int, int], dtypes: dict[str, str],
-                 attrs: dict[str, Any]) -> None:
+    def __init__(
+        self, path: Path, format: Format, n: int, hw: tuple[int, int], dtypes: dict[str, str], attrs: dict[str, Any]
+    ) -> None:
         self.format = format
         h, w = hw
         self.arrays: dict[str, Any] = {}
         if format == "hdf5":
             self.file: Any = h5py.File(path, "w")
             for name, dt in dtypes.items():
-                self.arrays[name] = self.file.create_dataset(name, shape=(n, h, w), dtype=dt, chunks=(1, h, w),
-                                                             compression="gzip", compression_opts=1, shuffle=True)
+                self.arrays[name] = self.file.create_dataset(
+                    name,
+                    shape=(n, h, w),
+                    dtype=dt,
+                    chunks=(1, h, w),
+                    compression="gzip",
+                    compression_opts=1,
+                    shuffle=True,
+                )
             self.arrays["index"] = self.file.create_dataset("index", shape=(n, 2), dtype="int32")
             self.arrays["intrinsics"] = self.file.create_dataset("intrinsics", shape=(n, 4), dtype="float32")
             self.file.attrs["depthkit"] = _json(attrs)
         else:
             self.file = zarr.open_group(str(path), mode="w-", attributes={"depthkit": attrs})
             for name, dt in dtypes.items():
-                self.arrays[name] = self.file.create_array(name, shape=(n, h, w), dtype=dt, chunks=(1, h, w),
-                                                           shards=(FRAMES_PER_SHARD, h, w), compressors=ZstdCodec(level=1))
+                self.arrays[name] = self.file.create_array(
+                    name,
+                    shape=(n, h, w),
+                    dtype=dt,
+                    chunks=(1, h, w),
+                    shards=(FRAMES_PER_SHARD, h, w),
+                    compressors=ZstdCodec(level=1),
+                )
             self.arrays["index"] = self.file.create_array("index", shape=(n, 2), dtype="int32", chunks=(max(n, 1), 2))
-            self.arrays["intrinsics"] = self.file.create_array("intrinsics", shape=(n, 4), dtype="float32",
-                                                               chunks=(max(n, 1), 4))
+            self.arrays["intrinsics"] = self.file.create_array(
+                "intrinsics", shape=(n, 4), dtype="float32", chunks=(max(n, 1), 4)
+            )
         self._small: dict[str, list[np.ndarray]] = {"index": [], "intrinsics": []}
 
     def write(self, row: int, data: dict[str, np.ndarray]) -> None:
@@ -165,7 +187,9 @@ class _Sink:
     def __enter__(self) -> _Sink:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         if exc_type is None:
             for name, parts in self._small.items():
                 self.arrays[name][:] = np.concatenate(parts)
@@ -190,7 +214,7 @@ class Export:
         if p.is_dir():
             self.kind = "zarr"
             self.file: Any = zarr.open_group(path, mode="r")
-            self.attrs: dict[str, Any] = dict(self.file.attrs["depthkit"])
+            self.attrs: dict[str, Any] = dict(cast(dict[str, Any], self.file.attrs["depthkit"]))
         else:
             import json
 
@@ -203,7 +227,9 @@ class Export:
         self.n = int(self.attrs["n_frames"])
 
     def row(self, i: int) -> dict[str, np.ndarray]:
-        return {k: np.asarray(self.file[k][i]) for k in ("depth", "valid", "weight", "instances", "index", "intrinsics")}
+        return {
+            k: np.asarray(self.file[k][i]) for k in ("depth", "valid", "weight", "instances", "index", "intrinsics")
+        }
 
     def close(self) -> None:
         if self.kind == "hdf5":

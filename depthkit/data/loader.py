@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from torch.utils.data import DataLoader
 
-from depthkit.data.dataset import StoreDataset
+from depthkit.data.dataset import StoreDataset, collate_batch
 from depthkit.data.sampler import DistributedShardAwareSampler, ShardAwareSampler
 
 __all__ = ["make_loader"]
@@ -19,7 +19,7 @@ def make_loader(
     seed: int = 0,
     distributed: bool = False,
     drop_last: bool = False,
-) -> DataLoader:  # type: ignore[type-arg]
+) -> DataLoader:
     """A DataLoader with a shard-aware sampler and a start method that zarr survives.
 
     zarr runs an event-loop thread; a forked child inherits its locks but not the thread
@@ -40,4 +40,5 @@ def make_loader(
         persistent_workers=workers > 0,
         prefetch_factor=4 if workers > 0 else None,
         drop_last=drop_last,
+        collate_fn=collate_batch,
     )

@@ -14,7 +14,7 @@ import hashlib
 import warnings
 from collections import defaultdict
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import zarr
@@ -62,14 +62,23 @@ class Split:
                 if self.side_of_sequence(shard.sequence) == side:
                     out.append((shard.id, np.arange(shard.n_frames)))
                 continue
-            keep = [i for i in range(shard.n_frames) if (_unit_hash(self.seed, shard.id, i) < self.val) == (side == "val")]
+            keep = [
+                i for i in range(shard.n_frames) if (_unit_hash(self.seed, shard.id, i) < self.val) == (side == "val")
+            ]
             if keep:
                 out.append((shard.id, np.asarray(keep, dtype=np.int64)))
         return out
 
     def to_attrs(self) -> dict[str, Any]:
-        return {"name": self.name, "val": self.val, "seed": self.seed, "by": self.by, "sequences": self.sequences,
-                "created": utc_now(), "depthkit_version": __version__}
+        return {
+            "name": self.name,
+            "val": self.val,
+            "seed": self.seed,
+            "by": self.by,
+            "sequences": self.sequences,
+            "created": utc_now(),
+            "depthkit_version": __version__,
+        }
 
 
 def _official_side(shard: Shard) -> Side | None:
@@ -106,7 +115,9 @@ def _balance(
         gs = groups(seq)
 
         def cost(add: int, gs: list[object] = gs) -> float:
-            return sum(wt * abs(in_val[g] + add - val * totals[g]) / totals[g] for wt, g in zip(importance, gs))
+            return sum(
+                wt * abs(in_val[g] + add - val * totals[g]) / totals[g] for wt, g in zip(importance, gs, strict=True)
+            )
 
         side: Side = "val" if cost(sizes[seq]) < cost(0) else "train"
         out[seq] = side
@@ -171,20 +182,26 @@ def load_split(store: Store, name: str) -> Split:
         known = ", ".join(split_names(store)) or "none; run 'depthkit split STORE'"
         raise DataError(f"{store.path}: no split {name!r} (known: {known})")
     grp = store.group[f"{SPLITS}/{name}"]
-    attrs = dict(grp.attrs.get(fmt.ATTRS_KEY, {}))
+    attrs = dict(cast(dict[str, Any], grp.attrs.get(fmt.ATTRS_KEY, {})))
     validate(attrs, "store.schema.json", "split", f"{store.path}/{SPLITS}/{name}")
-    return Split(name=attrs["name"], val=float(attrs["val"]), seed=int(attrs["seed"]), by=attrs["by"],
-                 sequences=dict(attrs["sequences"]))
+    return Split(
+        name=attrs["name"],
+        val=float(attrs["val"]),
+        seed=int(attrs["seed"]),
+        by=attrs["by"],
+        sequences=dict(attrs["sequences"]),
+    )
 
 
 def split_table(store: Store, split: Split) -> list[dict[str, Any]]:
     """Frames per side per source kind, labeled frames, and distance from the target ratio."""
     rows: dict[str, dict[str, Any]] = {}
     for side in ("train", "val"):
-        for shard_id, frames in split.frames(store, side):  # type: ignore[arg-type]
+        for shard_id, frames in split.frames(store, side):
             shard = store.shard(shard_id)
-            row = rows.setdefault(shard.kind, {"kind": shard.kind, "train": 0, "val": 0,
-                                               "train_labeled": 0, "val_labeled": 0})
+            row = rows.setdefault(
+                shard.kind, {"kind": shard.kind, "train": 0, "val": 0, "train_labeled": 0, "val_labeled": 0}
+            )
             row[side] += len(frames)
             obj = shard.objects()
             labeled = set(obj["frame"][obj["thin"].astype(bool)].tolist())

@@ -11,7 +11,7 @@ import os
 import shutil
 import uuid
 import warnings
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import zarr
@@ -33,8 +33,9 @@ def _episode_arrays(store: Store, shard_id: str) -> dict[str, np.ndarray]:
     version = int(shard.extra.get("episode_version", EPISODE_VERSION))
     if version > EPISODE_VERSION:
         raise EpisodeError(f"{store.path}/episodes/{shard_id}: episode format {version} is newer than this depthkit")
-    return {k: np.asarray(shard.array(k)[:]) for k in ("state", "action", "reference", "yaw", "collided", "episode",
-                                                        "step")}
+    return {
+        k: np.asarray(shard.array(k)[:]) for k in ("state", "action", "reference", "yaw", "collided", "episode", "step")
+    }
 
 
 def build_datapoints(
@@ -62,9 +63,20 @@ def build_datapoints(
         for e in np.unique(arr["episode"]):
             rows = np.flatnonzero(arr["episode"] == e)
             rows = rows[np.argsort(arr["step"][rows])]
-            parts.append(episode_datapoints(arr["state"][rows], arr["action"][rows], arr["collided"][rows],
-                                            horizon=T, v_max=vmax, rng=rng, episode=k, frames=rows,
-                                            references=arr["reference"][rows], yaws=arr["yaw"][rows]))
+            parts.append(
+                episode_datapoints(
+                    arr["state"][rows],
+                    arr["action"][rows],
+                    arr["collided"][rows],
+                    horizon=T,
+                    v_max=vmax,
+                    rng=rng,
+                    episode=k,
+                    frames=rows,
+                    references=arr["reference"][rows],
+                    yaws=arr["yaw"][rows],
+                )
+            )
     dp = concat(parts)
     if flip:
         dp = with_flips(dp)
@@ -72,16 +84,31 @@ def build_datapoints(
         dp = balance(dp, balance_ratio, rng, v_max or 2.0)
     if not len(dp):
         raise EpisodeError(f"{store.path}: the episodes give no datapoints (all too short for the horizon?)")
-    _write(store, name, dp, {"shards": shard_ids, "horizon": int(dp.actions.shape[1]), "flip": flip,
-                             "balance": balance_ratio, "seed": seed})
+    _write(
+        store,
+        name,
+        dp,
+        {
+            "shards": shard_ids,
+            "horizon": int(dp.actions.shape[1]),
+            "flip": flip,
+            "balance": balance_ratio,
+            "seed": seed,
+        },
+    )
     return dp
 
 
 def _write(store: Store, name: str, dp: Datapoints, attrs: dict[str, Any]) -> None:
     if not name or "/" in name or name.startswith("."):
         raise EpisodeError(f"{store.path}: invalid datapoint set name {name!r}")
-    meta = attrs | {"n": len(dp), "positive_ratio": dp.positive_ratio, "created": utc_now(),
-                    "depthkit_version": __version__, "version": EPISODE_VERSION}
+    meta = attrs | {
+        "n": len(dp),
+        "positive_ratio": dp.positive_ratio,
+        "created": utc_now(),
+        "depthkit_version": __version__,
+        "version": EPISODE_VERSION,
+    }
     base = store.local_path
     staging = base / fmt.STAGING / f"datapoints-{name}.{uuid.uuid4().hex[:12]}"
     staging.parent.mkdir(parents=True, exist_ok=True)
@@ -119,7 +146,7 @@ def load_datapoints(store: Store, name: str = "default") -> tuple[Datapoints, di
         raise EpisodeError(f"{store.path}: no datapoint set {name!r}; run 'depthkit episodes build'")
     grp = store.group[f"{fmt.DATAPOINTS}/{name}"]
     assert isinstance(grp, zarr.Group)
-    attrs = dict(grp.attrs[fmt.ATTRS_KEY])
+    attrs = dict(cast(dict[str, Any], grp.attrs[fmt.ATTRS_KEY]))
     if int(attrs.get("version", 1)) > EPISODE_VERSION:
         raise EpisodeError(f"{store.path}/datapoints/{name}: format {attrs['version']} is newer than this depthkit")
     values = {f: np.asarray(grp[f][...]) for f in FIELDS}  # type: ignore[index]

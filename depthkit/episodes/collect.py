@@ -87,12 +87,15 @@ def collides(world: World, positions: np.ndarray, radius: float, ceiling_m: floa
 def _start_state(world: World, cfg: CollectConfig, rng: np.random.Generator) -> RobotState:
     lo, hi = np.asarray(world.bounds[0]), np.asarray(world.bounds[1])
     for _ in range(500):
-        p = np.array([rng.uniform(lo[0] + 2, hi[0] - 2), rng.uniform(lo[1] + 2, hi[1] - 2),
-                      rng.uniform(*cfg.flight_height_m)])
+        p = np.array(
+            [rng.uniform(lo[0] + 2, hi[0] - 2), rng.uniform(lo[1] + 2, hi[1] - 2), rng.uniform(*cfg.flight_height_m)]
+        )
         if world.signed_distance(p[None])[0] > cfg.start_clearance_m + cfg.robot.radius:
             return RobotState(position=p, yaw=float(rng.uniform(-np.pi, np.pi)))
-    raise EpisodeError(f"world {world.name}: no collision-free start with {cfg.start_clearance_m} m clearance "
-                       f"for a robot of radius {cfg.robot.radius} m")
+    raise EpisodeError(
+        f"world {world.name}: no collision-free start with {cfg.start_clearance_m} m clearance "
+        f"for a robot of radius {cfg.robot.radius} m"
+    )
 
 
 def fly_episode(
@@ -107,7 +110,7 @@ def fly_episode(
     robot = Robot(cfg.robot, cfg.timing)
     t = cfg.timing
     state = start if start is not None else _start_state(world, cfg, rng)
-    max_steps = max(1, int(round(cfg.timeout_s / t.action_dt)))
+    max_steps = max(1, round(cfg.timeout_s / t.action_dt))
     rec = EpisodeRecord([], [], [], [], [], [], [], "timeout")
     reference = np.zeros(4)
     for step in range(max_steps):
@@ -169,30 +172,52 @@ def collect_episodes(
                 n_here = min(cfg.episodes_per_world, cfg.episodes - done)
                 seeds = [int(s) for s in np.random.SeedSequence([cfg.seed, w]).generate_state(n_here)]
                 lengths, ends = [], []
-                with ShardWriter(store, shard_id, source=Source("sim", f"depthkit:episodes/{world.name}", sha),
-                                 sequence=world.name, intrinsics=intr, replace=replace, root=fmt.EPISODES,
-                                 extra={"config": config, "episode_seeds": seeds}) as writer:
+                with ShardWriter(
+                    store,
+                    shard_id,
+                    source=Source("sim", f"depthkit:episodes/{world.name}", sha),
+                    sequence=world.name,
+                    intrinsics=intr,
+                    replace=replace,
+                    root=fmt.EPISODES,
+                    extra={"config": config, "episode_seeds": seeds},
+                ) as writer:
                     for e, seed in enumerate(seeds):
-                        rec = fly_episode(world, lambda pose: renderer.render(world, pose), cfg,
-                                          np.random.default_rng(seed))
+
+                        def render_pose(pose: np.ndarray, wld: World = world) -> tuple[np.ndarray, np.ndarray]:
+                            return renderer.render(wld, pose)
+
+                        rec = fly_episode(world, render_pose, cfg, np.random.default_rng(seed))
                         for k in range(len(rec)):
                             s = rec.states[k]
                             frame = writer.append(
-                                rec.depth[k], timestamp_ns=int(round(k * cfg.timing.action_dt * 1e9)),
+                                rec.depth[k],
+                                timestamp_ns=round(k * cfg.timing.action_dt * 1e9),
                                 instances=rec.ids[k],
-                                step={"state": rec.partial[k], "action": rec.actions[k],
-                                      "reference": rec.references[k],
-                                      "collided": np.bool_(rec.collided[k]), "episode": np.int32(e),
-                                      "step": np.int32(k), "position": s.position.astype(np.float32),
-                                      "yaw": np.float32(s.yaw)},
+                                step={
+                                    "state": rec.partial[k],
+                                    "action": rec.actions[k],
+                                    "reference": rec.references[k],
+                                    "collided": np.bool_(rec.collided[k]),
+                                    "episode": np.int32(e),
+                                    "step": np.int32(k),
+                                    "position": s.position.astype(np.float32),
+                                    "yaw": np.float32(s.yaw),
+                                },
                             )
                             present, counts = np.unique(rec.ids[k], return_counts=True)
                             for inst, cnt in zip(present, counts, strict=True):
                                 if inst == 0:
                                     continue
                                 obj = world.object(int(inst))
-                                writer.add_object(frame, int(inst), pixels=int(cnt), width_m=obj.width_m,
-                                                  thin=obj.thin, label=obj.label)
+                                writer.add_object(
+                                    frame,
+                                    int(inst),
+                                    pixels=int(cnt),
+                                    width_m=obj.width_m,
+                                    thin=obj.thin,
+                                    label=obj.label,
+                                )
                         lengths.append(len(rec))
                         ends.append(rec.end)
                         done += 1

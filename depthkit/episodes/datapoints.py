@@ -134,8 +134,15 @@ def episode_datapoints(
 
 def with_flips(dp: Datapoints) -> Datapoints:
     """Add the mirrored copy of every datapoint (image flipped left-right when read)."""
-    mirrored = Datapoints(dp.episode.copy(), dp.frame.copy(), flip_state(dp.state), flip_actions(dp.actions),
-                          dp.labels.copy(), ~dp.flipped, dp.padded.copy())
+    mirrored = Datapoints(
+        dp.episode.copy(),
+        dp.frame.copy(),
+        flip_state(dp.state),
+        flip_actions(dp.actions),
+        dp.labels.copy(),
+        ~dp.flipped,
+        dp.padded.copy(),
+    )
     return concat([dp, mirrored])
 
 

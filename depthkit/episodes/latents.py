@@ -28,8 +28,9 @@ __all__ = ["LATENT_ARRAYS", "encode_frames", "ensure_episode_latents"]
 LATENT_ARRAYS = ("latent_mu", "latent_mu_flipped")
 
 
-def encode_frames(model: torch.nn.Module, shard: Shard, start: int, stop: int, size: tuple[int, int],
-                  flip: bool = False) -> np.ndarray:
+def encode_frames(
+    model: torch.nn.Module, shard: Shard, start: int, stop: int, size: tuple[int, int], flip: bool = False
+) -> np.ndarray:
     """μ (stop - start, J) of frames [start, stop) of a shard, optionally mirrored left-right."""
     from depthkit.train.data import resize_batch
 
@@ -49,8 +50,13 @@ def _publish_latents(store: Store, shard_id: str, values: dict[str, np.ndarray],
     staging = staging_dir(store, shard_id, "latents")
     stage_copy(store.local_path / fmt.EPISODES / shard_id, staging, set(LATENT_ARRAYS))
     for name, arr in values.items():
-        z = zarr.create_array(str(staging / name), shape=arr.shape, dtype="float32",
-                              chunks=(min(len(arr), 4096), arr.shape[1]), attributes={"encoder_sha256": sha})
+        z = zarr.create_array(
+            str(staging / name),
+            shape=arr.shape,
+            dtype="float32",
+            chunks=(min(len(arr), 4096), arr.shape[1]),
+            attributes={"encoder_sha256": sha},
+        )
         z[...] = arr
     publish(store, staging, shard_id, replace=True, root=fmt.EPISODES)
 

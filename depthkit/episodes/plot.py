@@ -18,8 +18,12 @@ __all__ = ["draw_track", "plot_episode", "top_down"]
 PX_PER_M = 8
 
 
-def top_down(world: World, height_m: float = 1.5, px_per_m: int = PX_PER_M,
-             bounds: tuple[tuple[float, float], tuple[float, float]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def top_down(
+    world: World,
+    height_m: float = 1.5,
+    px_per_m: int = PX_PER_M,
+    bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """An RGB map of the world's cross-section at `height_m` (thin obstacles in orange);
     returns (image, world-to-pixel affine 2x3)."""
     (x0, y0), (x1, y1) = bounds or ((world.bounds[0][0], world.bounds[0][1]), (world.bounds[1][0], world.bounds[1][1]))
@@ -41,8 +45,9 @@ def top_down(world: World, height_m: float = 1.5, px_per_m: int = PX_PER_M,
     return img, affine
 
 
-def draw_track(img: np.ndarray, affine: np.ndarray, xy: np.ndarray, color: tuple[int, int, int],
-               crash: np.ndarray | None = None) -> np.ndarray:
+def draw_track(
+    img: np.ndarray, affine: np.ndarray, xy: np.ndarray, color: tuple[int, int, int], crash: np.ndarray | None = None
+) -> np.ndarray:
     pts = (np.c_[xy, np.ones(len(xy))] @ affine.T).round().astype(np.int32)
     cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, color, 2, cv2.LINE_AA)
     cv2.circle(img, tuple(int(v) for v in pts[0]), 4, (0, 160, 0), -1)
@@ -52,8 +57,9 @@ def draw_track(img: np.ndarray, affine: np.ndarray, xy: np.ndarray, color: tuple
     return img
 
 
-def plot_episode(store: Store, out: str | Path, *, shard_id: str | None = None, episode: int = 0,
-                 frames: int = 4) -> Path:
+def plot_episode(
+    store: Store, out: str | Path, *, shard_id: str | None = None, episode: int = 0, frames: int = 4
+) -> Path:
     """Write a PNG: the world from above with the episode's path, and camera frames along it."""
     ids = store.shard_ids(fmt.EPISODES)
     if not ids:
@@ -74,11 +80,11 @@ def plot_episode(store: Store, out: str | Path, *, shard_id: str | None = None, 
     lo = pos[:, :2].min(axis=0) - 6
     hi = pos[:, :2].max(axis=0) + 6
     px_per_m = int(np.clip(720 / float((hi - lo).max()), 4, 40))
-    img, affine = top_down(world, float(np.median(pos[:, 2])), px_per_m,
-                           bounds=((lo[0], lo[1]), (hi[0], hi[1])))
+    img, affine = top_down(world, float(np.median(pos[:, 2])), px_per_m, bounds=((lo[0], lo[1]), (hi[0], hi[1])))
     draw_track(img, affine, pos[:, :2], (30, 90, 220), pos[-1, :2] if collided[-1] else None)
-    img = viz.label_tile(img, f"{sid} episode {episode}: {len(rows)} steps, "
-                              f"{'collision' if collided[-1] else 'timeout'}")
+    img = viz.label_tile(
+        img, f"{sid} episode {episode}: {len(rows)} steps, {'collision' if collided[-1] else 'timeout'}"
+    )
     picks = rows[np.unique(np.linspace(0, len(rows) - 1, min(frames, len(rows))).round().astype(int))]
     tiles = []
     for r in picks:
@@ -86,7 +92,9 @@ def plot_episode(store: Store, out: str | Path, *, shard_id: str | None = None, 
         tiles.append(viz.label_tile(viz.colorize_depth(d, store.meta.max_depth_m), f"step {int(r - rows[0])}"))
     strip = viz.grid(tiles, columns=min(len(tiles), 2))
     width = max(img.shape[1], 720)
-    strip = cv2.resize(strip, (width, max(1, round(strip.shape[0] * width / strip.shape[1]))), interpolation=cv2.INTER_AREA)
+    strip = cv2.resize(
+        strip, (width, max(1, round(strip.shape[0] * width / strip.shape[1]))), interpolation=cv2.INTER_AREA
+    )
     if img.shape[1] < width:
         pad = np.full((img.shape[0], width - img.shape[1], 3), 255, np.uint8)
         img = np.concatenate([img, pad], axis=1)

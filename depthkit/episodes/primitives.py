@@ -30,14 +30,17 @@ def from_reference(reference: np.ndarray, yaw: float) -> np.ndarray:
     r = np.asarray(reference, np.float64)
     c, s = np.cos(yaw), np.sin(yaw)
     delta = (r[..., 3] - yaw + np.pi) % (2 * np.pi) - np.pi
-    return np.stack([c * r[..., 0] + s * r[..., 1], -s * r[..., 0] + c * r[..., 1], r[..., 2], delta],
-                    axis=-1).astype(np.float32)
+    return np.stack([c * r[..., 0] + s * r[..., 1], -s * r[..., 0] + c * r[..., 1], r[..., 2], delta], axis=-1).astype(
+        np.float32
+    )
 
 
 def primitive_action(yaw: np.ndarray | float, elevation: np.ndarray | float, speed: np.ndarray | float) -> np.ndarray:
     """a = [v cosγ cosβ, v cosγ sinβ, v sinγ, δ = β] for yaw β, elevation γ, speed v."""
     b, g, v = np.broadcast_arrays(np.asarray(yaw, float), np.asarray(elevation, float), np.asarray(speed, float))
-    return np.stack([v * np.cos(g) * np.cos(b), v * np.cos(g) * np.sin(b), v * np.sin(g), b], axis=-1).astype(np.float32)
+    return np.stack([v * np.cos(g) * np.cos(b), v * np.cos(g) * np.sin(b), v * np.sin(g), b], axis=-1).astype(
+        np.float32
+    )
 
 
 @dataclass(frozen=True)

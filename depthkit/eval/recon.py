@@ -168,8 +168,14 @@ def evaluate_recon(
                 has_thin = bool(thin[j].any())
                 bucket = picks[(g, has_thin)]
                 if len(bucket) < figure_rows:
-                    bucket.append({"x": x[j, 0].numpy(), "valid": valid[j, 0].numpy(), "thin": thin[j, 0].numpy(),
-                                   **{n: r[j, 0].numpy() for n, r in recons.items()}})
+                    bucket.append(
+                        {
+                            "x": x[j, 0].numpy(),
+                            "valid": valid[j, 0].numpy(),
+                            "thin": thin[j, 0].numpy(),
+                            **{n: r[j, 0].numpy() for n, r in recons.items()},
+                        }
+                    )
     rows = []
     for g in GROUPS:
         if not images[g]:
@@ -178,10 +184,23 @@ def evaluate_recon(
             for region in REGIONS:
                 key = (g, name, region)
                 n = pix[key]
-                rows.append(ReconRow(group=g, images=images[g], method=name, region=region, pixels=n,
-                                     mse=sse[key] / n if n else float("nan"), sse_per_image=sse[key] / images[g]))
-    md = (f"Reconstruction MSE (depth in [0, 1], {hw[0]}x{hw[1]}), {side} side of split {split!r}\n\n"
-          + _markdown(rows, methods, "mse") + "\n" + _markdown(rows, methods, "sse_per_image"))
+                rows.append(
+                    ReconRow(
+                        group=g,
+                        images=images[g],
+                        method=name,
+                        region=region,
+                        pixels=n,
+                        mse=sse[key] / n if n else float("nan"),
+                        sse_per_image=sse[key] / images[g],
+                    )
+                )
+    md = (
+        f"Reconstruction MSE (depth in [0, 1], {hw[0]}x{hw[1]}), {side} side of split {split!r}\n\n"
+        + _markdown(rows, methods, "mse")
+        + "\n"
+        + _markdown(rows, methods, "sse_per_image")
+    )
     say(md)
     files: list[Path] = []
     if out is not None:
@@ -191,8 +210,17 @@ def evaluate_recon(
             wr = csv.writer(f)
             wr.writerow(["group", "images", "method", "region", "pixels", "mse", "sse_per_image"])
             for row in rows:
-                wr.writerow([row.group, row.images, row.method, row.region, row.pixels, f"{row.mse:.8g}",
-                             f"{row.sse_per_image:.8g}"])
+                wr.writerow(
+                    [
+                        row.group,
+                        row.images,
+                        row.method,
+                        row.region,
+                        row.pixels,
+                        f"{row.mse:.8g}",
+                        f"{row.sse_per_image:.8g}",
+                    ]
+                )
         (outdir / "recon.md").write_text(md)
         files += [outdir / "recon.csv", outdir / "recon.md"]
         figure_items = _figure_items(picks, figure_rows)

@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-__all__ = ["file_sha256", "config_sha256", "shard_id_for"]
+__all__ = ["config_sha256", "file_sha256", "shard_id_for"]
 
 
 def file_sha256(path: str | Path, chunk: int = 1 << 22) -> str:

@@ -44,8 +44,12 @@ class SimSettings:
     clearance_m: float = 0.6
 
     def to_dict(self) -> dict[str, Any]:
-        return {"frames_per_world": self.frames_per_world, "sensor_noise": self.sensor_noise,
-                "pose_mode": self.pose_mode, "clearance_m": self.clearance_m}
+        return {
+            "frames_per_world": self.frames_per_world,
+            "sensor_noise": self.sensor_noise,
+            "pose_mode": self.pose_mode,
+            "clearance_m": self.clearance_m,
+        }
 
 
 def world_configs(preset: str, worlds: int, seed: int, **overrides: Any) -> list[WorldConfig]:
@@ -105,8 +109,10 @@ def ingest_sim(
         raise IngestError(f"unknown pose mode {pose_mode!r} (choose path or random)")
     configs = world_configs(preset, worlds, seed, **(world_overrides or {}))
     settings = SimSettings(frames_per_world=frames_per_world, sensor_noise=sensor_noise, pose_mode=pose_mode)
-    meta = target.meta if isinstance(target, Store) else StoreMeta(
-        fmt.DEFAULT_HEIGHT, fmt.DEFAULT_WIDTH, fmt.DEFAULT_DEPTH_UNIT_M, fmt.DEFAULT_MAX_DEPTH_M
+    meta = (
+        target.meta
+        if isinstance(target, Store)
+        else StoreMeta(fmt.DEFAULT_HEIGHT, fmt.DEFAULT_WIDTH, fmt.DEFAULT_DEPTH_UNIT_M, fmt.DEFAULT_MAX_DEPTH_M)
     )
     intr = Intrinsics.from_fov(meta.width, meta.height, HFOV_DEG)
     try:
@@ -128,9 +134,18 @@ def ingest_sim(
         start, rendered = time.perf_counter(), 0
         for index, cfg in enumerate(configs):
             name = f"{preset}-{seed}-{index:03d}"
-            full = {"generator": "depthkit.sim", "world": cfg.to_dict(), "render": {
-                "height": meta.height, "width": meta.width, "hfov_deg": HFOV_DEG,
-                "max_depth_m": meta.max_depth_m, "depth_unit_m": meta.depth_unit_m}, **settings.to_dict()}
+            full = {
+                "generator": "depthkit.sim",
+                "world": cfg.to_dict(),
+                "render": {
+                    "height": meta.height,
+                    "width": meta.width,
+                    "hfov_deg": HFOV_DEG,
+                    "max_depth_m": meta.max_depth_m,
+                    "depth_unit_m": meta.depth_unit_m,
+                },
+                **settings.to_dict(),
+            }
             sha = config_sha256(full)
             shard_id = shard_id_for("sim", name, sha)
             if shard_id in existing and not replace:
@@ -146,8 +161,9 @@ def ingest_sim(
             thin_ids = [o.instance for o in world.objects if o.thin]
             source = Source("sim", f"depthkit:sim/{preset}?seed={seed}&world={index}", sha)
             extra = {"config": full, "world": name, "n_objects": len(world.objects)}
-            with ShardWriter(store, shard_id, source=source, sequence=name, intrinsics=intr, replace=replace,
-                             extra=extra) as writer:
+            with ShardWriter(
+                store, shard_id, source=source, sequence=name, intrinsics=intr, replace=replace, extra=extra
+            ) as writer:
                 for pose in poses:
                     depth, ids = renderer.render(world, pose.matrix)
                     valid = np.ones(depth.shape, dtype=bool)

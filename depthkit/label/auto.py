@@ -283,16 +283,18 @@ def _find_proposals(shard: Shard, max_width_m: float, min_pixels: int) -> _Found
         unit = np.float32(shard.store.meta.depth_unit_m)
         depth = shard.read_block(["depth"], block)["depth"].astype(np.float32) * unit
         for j in np.nonzero(~labeled[lo:hi])[0]:
-            cand, widths = thin_candidates(depth[j], shard.intrinsics.fx, max_width_m=max_width_m,
-                                           min_pixels=min_pixels, max_depth_m=max_depth)
+            cand, widths = thin_candidates(
+                depth[j], shard.intrinsics.fx, max_width_m=max_width_m, min_pixels=min_pixels, max_depth_m=max_depth
+            )
             if widths.size:
                 where = np.flatnonzero(cand)
                 found[lo + int(j)] = (where, cand.reshape(-1)[where], widths)
     return found
 
 
-def _write_proposals(store: Store, shard: Shard, obj: dict[str, np.ndarray], proposal: np.ndarray,
-                     found: _Found) -> None:
+def _write_proposals(
+    store: Store, shard: Shard, obj: dict[str, np.ndarray], proposal: np.ndarray, found: _Found
+) -> None:
     rows: dict[str, list[object]] = {c: list(np.asarray(v)[~proposal]) for c, v in obj.items()}
     old_frame = obj["frame"][proposal].astype(np.int64)
     old_ids = obj["instance"][proposal]

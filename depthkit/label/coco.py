@@ -103,16 +103,18 @@ def export_coco(
                         continue
                     rle = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
                     thin = bool(obj["thin"][r])
-                    annotations.append({
-                        "id": len(annotations) + 1,
-                        "image_id": image_id,
-                        "category_id": cat_id[_label_of(str(obj["label"][r]), thin)],
-                        "segmentation": {"size": [h, w], "counts": rle["counts"].decode("ascii")},
-                        "area": int(m.sum()),
-                        "bbox": [float(v) for v in mask_utils.toBbox(rle)],
-                        "iscrowd": 0,
-                        "attributes": {"thin": thin, "width_m": float(obj["width_m"][r])},
-                    })
+                    annotations.append(
+                        {
+                            "id": len(annotations) + 1,
+                            "image_id": image_id,
+                            "category_id": cat_id[_label_of(str(obj["label"][r]), thin)],
+                            "segmentation": {"size": [h, w], "counts": rle["counts"].decode("ascii")},
+                            "area": int(m.sum()),
+                            "bbox": [float(v) for v in mask_utils.toBbox(rle)],
+                            "iscrowd": 0,
+                            "attributes": {"thin": thin, "width_m": float(obj["width_m"][r])},
+                        }
+                    )
                 if on_frame is not None:
                     on_frame()
     doc = {
@@ -243,7 +245,7 @@ def import_coco(store: Store, json_path: str | Path) -> dict[str, int]:
         if isinstance(cat, dict) and "id" in cat:
             categories[cat["id"]] = str(cat.get("name", "")) or "thin"
     masks: dict[_Frame, list[tuple[Rle, str, bool]]] = {fr: [] for fr in frames.values()}
-    anns = sorted(doc["annotations"], key=lambda a: (a.get("id", 0) if isinstance(a, dict) else 0))
+    anns = sorted(doc["annotations"], key=lambda a: a.get("id", 0) if isinstance(a, dict) else 0)
     for ann in anns:
         if not isinstance(ann, dict) or ann.get("image_id") not in frames:
             ident = ann.get("id") if isinstance(ann, dict) else ann

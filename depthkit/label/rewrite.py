@@ -68,8 +68,10 @@ def _write_instances(shard: Any, group: zarr.Group, new: np.ndarray | BlockRelab
         else:
             frames = new[lo:hi]
         if frames.shape != (hi - lo, h, w):
-            raise StoreError(f"{shard.store.path}/shards/{shard.id}: new instances of frames {lo}..{hi - 1} "
-                             f"are {frames.shape}, expected {(hi - lo, h, w)}")
+            raise StoreError(
+                f"{shard.store.path}/shards/{shard.id}: new instances of frames {lo}..{hi - 1} "
+                f"are {frames.shape}, expected {(hi - lo, h, w)}"
+            )
         valid = _read(shard, "valid", block, lo, hi, per)
         write_block(arr, block, np.where(valid, frames, 0).astype(np.uint16))
 

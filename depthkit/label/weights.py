@@ -62,8 +62,7 @@ class WeightConfig:
     def __post_init__(self) -> None:
         if self.w_const <= 0 or self.nu_min <= 0 or self.p_min < 0:
             raise LabelError(
-                f"weight parameters must be positive (w_const={self.w_const}, nu_min={self.nu_min}, "
-                f"p_min={self.p_min})"
+                f"weight parameters must be positive (w_const={self.w_const}, nu_min={self.nu_min}, p_min={self.p_min})"
             )
 
 
@@ -89,8 +88,7 @@ def thin_id_lists(thin: ThinSpec, n_frames: int, n_ids: int, *, batched: bool) -
         per_frame = list(thin) if batched else [single]
         if len(per_frame) != n_frames:
             raise LabelError(f"{len(per_frame)} thin-id lists for {n_frames} frames")
-        rows = [np.unique(np.asarray(f if isinstance(f, np.ndarray) else list(f), dtype=np.int64))
-                for f in per_frame]
+        rows = [np.unique(np.asarray(f if isinstance(f, np.ndarray) else list(f), dtype=np.int64)) for f in per_frame]
         for r in rows:
             if r.size and r[0] < 0:
                 raise LabelError(f"thin instance ids must be non-negative, got {int(r[0])}")
@@ -149,8 +147,15 @@ def thin_weights(
 _MAX_IDS = 1 << 16  # instance maps are uint16
 
 
-def _frame_weights(flat: np.ndarray, thin_ids: np.ndarray, slots: np.ndarray, out: np.ndarray,
-                   w_const: float, nu_min: float, p_min: int) -> None:
+def _frame_weights(
+    flat: np.ndarray,
+    thin_ids: np.ndarray,
+    slots: np.ndarray,
+    out: np.ndarray,
+    w_const: float,
+    nu_min: float,
+    p_min: int,
+) -> None:
     """ν of one image into `out`, working on runs of equal ids in raster order.
 
     Instance maps are piecewise constant, so an image has a few thousand runs for its

@@ -41,9 +41,7 @@ def measure_width_px(mask: np.ndarray) -> float:
     return float(dist.max())
 
 
-def measure_width_m(
-    mask: np.ndarray, depth_m: np.ndarray, fx: float, *, max_depth_m: float | None = None
-) -> float:
+def measure_width_m(mask: np.ndarray, depth_m: np.ndarray, fx: float, *, max_depth_m: float | None = None) -> float:
     """Cross-section in metres of the mask's pixels that have depth within range; NaN if none do."""
     if mask.shape != depth_m.shape:
         raise ValueError(f"mask {mask.shape} and depth {depth_m.shape} differ in shape")

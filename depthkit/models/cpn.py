@@ -41,10 +41,12 @@ class CPN(nn.Module):
             raise ValueError(f"joint width {c.joint} must be twice the LSTM width {c.lstm} (it splits into h, c)")
         self.latent_net = nn.Linear(c.latent, c.latent_fc)
         self.state_net = nn.Sequential(nn.Linear(c.state, c.state_fc), nn.ReLU(), nn.Linear(c.state_fc, c.state_fc))
-        self.joint_net = nn.Sequential(nn.Linear(c.latent_fc + c.state_fc, c.joint), nn.ReLU(),
-                                       nn.Linear(c.joint, c.joint))
-        self.action_net = nn.Sequential(nn.Linear(c.action, c.action_fc), nn.ReLU(),
-                                        nn.Linear(c.action_fc, c.action_fc))
+        self.joint_net = nn.Sequential(
+            nn.Linear(c.latent_fc + c.state_fc, c.joint), nn.ReLU(), nn.Linear(c.joint, c.joint)
+        )
+        self.action_net = nn.Sequential(
+            nn.Linear(c.action, c.action_fc), nn.ReLU(), nn.Linear(c.action_fc, c.action_fc)
+        )
         self.lstm = nn.LSTM(c.action_fc, c.lstm, batch_first=True)
         self.head = nn.Sequential(nn.Linear(c.lstm, c.out_fc), nn.ReLU(), nn.Linear(c.out_fc, 1))
 
@@ -89,8 +91,12 @@ class _ResBlock(nn.Module):
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__()
         self.main = nn.Sequential(
-            nn.BatchNorm2d(cin), nn.ReLU(), nn.Conv2d(cin, cout, 3, stride=2, padding=1),
-            nn.BatchNorm2d(cout), nn.ReLU(), nn.Conv2d(cout, cout, 3, stride=1, padding=1),
+            nn.BatchNorm2d(cin),
+            nn.ReLU(),
+            nn.Conv2d(cin, cout, 3, stride=2, padding=1),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(),
+            nn.Conv2d(cout, cout, 3, stride=1, padding=1),
         )
         self.skip = nn.Conv2d(cin, cout, 1, stride=2)
 

@@ -43,17 +43,22 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def encode_store(store: str | Path, checkpoint: str | Path, *, batch: int = 64,
-                 device: str | torch.device = "cpu") -> Iterator[tuple[str, int]]:
+def encode_store(
+    store: str | Path, checkpoint: str | Path, *, batch: int = 64, device: str | torch.device = "cpu"
+) -> Iterator[tuple[str, int]]:
     """Encode every committed shard; yields (shard id, frames) as each shard is published."""
     st = open_store(store, "a")
     if not st.is_local:
         raise StoreError(f"{st.path}: encoding needs a local store (atomic rename)")
     model, config = load_model(checkpoint, device)
     size = model.size
-    attrs = {"checkpoint": str(Path(checkpoint).resolve()), "checkpoint_sha256": _sha256(Path(checkpoint)),
-             "model": "vanilla-vae" if config.vanilla else "sevae", "size": f"{size[0]}x{size[1]}",
-             "latent_dim": model.latent_dim}
+    attrs = {
+        "checkpoint": str(Path(checkpoint).resolve()),
+        "checkpoint_sha256": _sha256(Path(checkpoint)),
+        "model": "vanilla-vae" if config.vanilla else "sevae",
+        "size": f"{size[0]}x{size[1]}",
+        "latent_dim": model.latent_dim,
+    }
     root = st.local_path
     for shard_id in st.shard_ids():
         ds = StoreDataset(store, None, shard_ids=[shard_id], flip=False)
@@ -69,9 +74,14 @@ def encode_store(store: str | Path, checkpoint: str | Path, *, batch: int = 64,
         try:
             stage_copy(root / fmt.SHARDS / shard_id, staging, {LATENT_ARRAY})
             group = zarr.open_group(str(staging), mode="r+")
-            arr = group.create_array(LATENT_ARRAY, shape=mus.shape, chunks=(fmt.FRAMES_PER_SHARD, mus.shape[1]),
-                                     dtype="float32", dimension_names=("frame", "latent"),
-                                     attributes={"depthkit": attrs})
+            arr = group.create_array(
+                LATENT_ARRAY,
+                shape=mus.shape,
+                chunks=(fmt.FRAMES_PER_SHARD, mus.shape[1]),
+                dtype="float32",
+                dimension_names=("frame", "latent"),
+                attributes={"depthkit": attrs},
+            )
             arr[:] = mus
             publish(st, staging, shard_id, replace=True)
         except BaseException:

@@ -53,8 +53,9 @@ def run_onnx(path: str | Path, x: np.ndarray) -> np.ndarray:
         return np.asarray(outputs[0])
 
 
-def export_encoder(checkpoint: str | Path, out: str | Path, *, torchscript: bool = False, atol: float = 1e-4,
-                   seed: int = 0) -> ExportReport:
+def export_encoder(
+    checkpoint: str | Path, out: str | Path, *, torchscript: bool = False, atol: float = 1e-4, seed: int = 0
+) -> ExportReport:
     """Write the ONNX encoder (dynamic batch) and check it; `InputError` if it disagrees with PyTorch."""
     model, _ = load_model(checkpoint)
     enc = MuEncoder(model).eval()
@@ -65,8 +66,16 @@ def export_encoder(checkpoint: str | Path, out: str | Path, *, torchscript: bool
     x = torch.rand(2, 1, h, w, generator=g)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript-based exporter needs no onnxscript
-        torch.onnx.export(enc, (x,), str(out), input_names=["depth"], output_names=["mu"],
-                          dynamic_axes={"depth": {0: "batch"}, "mu": {0: "batch"}}, opset_version=17, dynamo=False)
+        torch.onnx.export(
+            enc,
+            (x,),
+            str(out),
+            input_names=["depth"],
+            output_names=["mu"],
+            dynamic_axes={"depth": {0: "batch"}, "mu": {0: "batch"}},
+            opset_version=17,
+            dynamo=False,
+        )
     with torch.no_grad():
         ref = enc(x).numpy()
     got = run_onnx(out, x.numpy())

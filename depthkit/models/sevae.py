@@ -145,8 +145,9 @@ def geometry_for(height: int, width: int) -> SeVAEGeometry:
         p2 = _skip_padding(b, c, _B2_SKIP[2], _B2_SKIP[3], _B2_SKIP[4][axis])
         d = _conv_out(c, *_HEAD[2:])
         if p1 is None or p2 is None or min(a, b, c, d) < 1:
-            raise InputError(f"seVAE: input size {height}x{width} is not supported "
-                             "(the encoder's branches do not align)")
+            raise InputError(
+                f"seVAE: input size {height}x{width} is not supported (the encoder's branches do not align)"
+            )
         skip1.append(p1)
         skip2.append(p2)
         code.append(d)

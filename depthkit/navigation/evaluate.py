@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 
 from depthkit.episodes.dynamics import RobotState
-from depthkit.navigation.run import SECTION_NAMES, NavConfig, RunResult, fly_course
+from depthkit.navigation.run import SECTION_NAMES, NavConfig, fly_course
 from depthkit.progress import make_progress
 
-__all__ = ["Method", "NavJob", "evaluate_nav", "start_state", "learned_scorer_factory"]
+__all__ = ["Method", "NavJob", "evaluate_nav", "learned_scorer_factory", "start_state"]
 
 
 @dataclass(frozen=True)
@@ -59,8 +59,9 @@ def start_state(world: Any, cfg: NavConfig, rng: np.random.Generator) -> RobotSt
     return RobotState(position=np.array([1.5, 0.0, cfg.height_m]))
 
 
-def learned_scorer_factory(method: Method, max_depth_m: float, sensor_noise: bool,
-                           fx: float) -> Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any]:
+def learned_scorer_factory(
+    method: Method, max_depth_m: float, sensor_noise: bool, fx: float
+) -> Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any]:
     """Loads the models once; returns make_scorer(pose_fn, depth) for `fly_course`."""
     import torch
 
@@ -91,7 +92,7 @@ def learned_scorer_factory(method: Method, max_depth_m: float, sensor_noise: boo
         units = np.round(depth_m * 1000).astype(np.uint16)
         x = torch.from_numpy(normalize_depth(units, valid & (depth_m <= max_depth_m), 0.001, max_depth_m))[None, None]
         v = torch.from_numpy(valid)[None, None]
-        x, _, _ = resize_batch(x, v, torch.ones_like(x), size)  # type: ignore[arg-type]
+        x, _, _ = resize_batch(x, v, torch.ones_like(x), size)
         with torch.no_grad():
             latent = encoder.encode(x)[0] if encoder is not None else cpn.image_features(x)[0]  # type: ignore[operator]
         return cpn_scorer(cpn, latent)
@@ -106,23 +107,34 @@ def _run_job(job: NavJob) -> dict[str, Any]:
     from depthkit.sim.render import Renderer
     from depthkit.sim.world import generate_world, preset_config
 
-    world = generate_world(preset_config(job.preset, seed=job.seed * 1000 + job.run),
-                           name=f"{job.preset}-{job.seed}-{job.run}")
+    world = generate_world(
+        preset_config(job.preset, seed=job.seed * 1000 + job.run), name=f"{job.preset}-{job.seed}-{job.run}"
+    )
     rng = np.random.default_rng([job.seed, job.run])
     start = start_state(world, job.config, rng)
     intr = Intrinsics.from_fov(job.width, job.height, 87.0)
     renderer = Renderer(job.width, job.height, intr, job.max_depth_m)
+    make: Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any]
     try:
         if job.method.cpn == "oracle":
-            def make(pose: Callable[[], tuple[np.ndarray, float]], depth: np.ndarray) -> Any:
+
+            def oracle(pose: Callable[[], tuple[np.ndarray, float]], depth: np.ndarray) -> Any:
                 return geometry_scorer(world, pose, job.config.robot.radius, job.config.timing.action_dt)
+
+            make = oracle
         else:
             make = learned_scorer_factory(job.method, job.max_depth_m, job.sensor_noise, intr.fx)
         result = fly_course(world, make, lambda p: renderer.render(world, p), job.config, start)
     finally:
         renderer.close()
-    return {"preset": job.preset, "run": job.run, "method": job.method.name, **result.summary(),
-            "trajectory": result.trajectory.tolist(), "world_seed": job.seed * 1000 + job.run}
+    return {
+        "preset": job.preset,
+        "run": job.run,
+        "method": job.method.name,
+        **result.summary(),
+        "trajectory": result.trajectory.tolist(),
+        "world_seed": job.seed * 1000 + job.run,
+    }
 
 
 def _picture(out: Path, row: dict[str, Any], config: NavConfig) -> None:
@@ -161,8 +173,12 @@ def evaluate_nav(
     cfg = config or NavConfig()
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    jobs = [NavJob(p, r, seed, m, cfg, width, height, max_depth_m, sensor_noise)
-            for p in presets for m in methods for r in range(runs)]
+    jobs = [
+        NavJob(p, r, seed, m, cfg, width, height, max_depth_m, sensor_noise)
+        for p in presets
+        for m in methods
+        for r in range(runs)
+    ]
     rows: list[dict[str, Any]] = []
     with make_progress() as progress:
         task = progress.add_task("nav runs", total=len(jobs), rate="")
@@ -191,8 +207,12 @@ def summarize(rows: list[dict[str, Any]], methods: list[str], presets: list[str]
             sel = [r for r in rows if r["preset"] == p and r["method"] == m]
             if not sel:
                 continue
-            entry: dict[str, Any] = {"preset": p, "method": m, "runs": len(sel),
-                                     "success_pct": 100.0 * sum(r["success"] for r in sel) / len(sel)}
+            entry: dict[str, Any] = {
+                "preset": p,
+                "method": m,
+                "runs": len(sel),
+                "success_pct": 100.0 * sum(r["success"] for r in sel) / len(sel),
+            }
             for s in SECTION_NAMES:
                 entry[f"collisions_{s}"] = sum(r["collision_section"] == s for r in sel)
             entry["timeouts"] = sum(r["outcome"] == "timeout" for r in sel)
@@ -216,10 +236,16 @@ def write_table(out: Path, table: list[dict[str, Any]], methods: list[str], pres
             e = next((t for t in table if t["method"] == m and t["preset"] == p), None)
             cells.append(f"{e['success_pct']:.0f} %" if e else "-")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    lines += ["", "| preset | method | runs | success % | coll. large | coll. mixed | coll. thin | timeouts | "
-              "mean speed m/s | path m | decisions/s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| preset | method | runs | success % | coll. large | coll. mixed | coll. thin | timeouts | "
+        "mean speed m/s | path m | decisions/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for e in table:
-        lines.append(f"| {e['preset']} | {e['method']} | {e['runs']} | {e['success_pct']:.0f} | "
-                     f"{e['collisions_large']} | {e['collisions_mixed']} | {e['collisions_thin']} | {e['timeouts']} | "
-                     f"{e['mean_speed']:.2f} | {e['path_length_m']:.1f} | {e['decisions_per_s']:.1f} |")
+        lines.append(
+            f"| {e['preset']} | {e['method']} | {e['runs']} | {e['success_pct']:.0f} | "
+            f"{e['collisions_large']} | {e['collisions_mixed']} | {e['collisions_thin']} | {e['timeouts']} | "
+            f"{e['mean_speed']:.2f} | {e['path_length_m']:.1f} | {e['decisions_per_s']:.1f} |"
+        )
     (out / "table.md").write_text("\n".join(lines) + "\n")

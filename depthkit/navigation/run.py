@@ -93,7 +93,11 @@ def fly_course(
         depth, _ = render(camera_matrix(state.position, state.yaw, state.pitch, state.roll))
         tick = time.perf_counter()
         current = state
-        scorer = make_scorer(lambda: (current.position.copy(), current.yaw), depth)
+
+        def pose_fn(s: RobotState = current) -> tuple[np.ndarray, float]:
+            return s.position.copy(), s.yaw
+
+        scorer = make_scorer(pose_fn, depth)
         decision = Planner(scorer, pcfg).decide(state.partial(), np.array([1.0, 0.0, 0.0]), state.yaw)
         wall += time.perf_counter() - tick
         decisions += 1

@@ -28,8 +28,14 @@ def ignore_obstacles_scorer() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     return score
 
 
-def geometry_scorer(world: World, pose: Callable[[], tuple[np.ndarray, float]], radius: float, action_dt: float,
-                    samples_per_step: int = 3, ceiling_m: float | None = None) -> Scorer:
+def geometry_scorer(
+    world: World,
+    pose: Callable[[], tuple[np.ndarray, float]],
+    radius: float,
+    action_dt: float,
+    samples_per_step: int = 3,
+    ceiling_m: float | None = None,
+) -> Scorer:
     """`pose()` gives the robot's current (position, yaw); the same answer for every sigma point."""
 
     def score(states: np.ndarray, seqs: np.ndarray) -> np.ndarray:

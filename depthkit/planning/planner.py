@@ -64,8 +64,9 @@ def _angle(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def select(uac: np.ndarray, yaw: np.ndarray, elevation: np.ndarray, goal_yaw: float, goal_elevation: float,
-           threshold: float) -> int:
+def select(
+    uac: np.ndarray, yaw: np.ndarray, elevation: np.ndarray, goal_yaw: float, goal_elevation: float, threshold: float
+) -> int:
     """Index of the safe sequence best aligned with the goal: yaw first, then elevation."""
     safe = np.flatnonzero(uac <= uac.min() + threshold)
     dyaw = np.abs(_angle(yaw[safe] - goal_yaw)).round(6)
@@ -80,8 +81,9 @@ class Planner:
         self.scorer = scorer
         self.config = config or PlannerConfig()
 
-    def decide(self, state: np.ndarray, goal_direction: np.ndarray, yaw: float,
-               covariance: np.ndarray | None = None) -> Decision:
+    def decide(
+        self, state: np.ndarray, goal_direction: np.ndarray, yaw: float, covariance: np.ndarray | None = None
+    ) -> Decision:
         """`state` is the partial state s_t; `goal_direction` a world-frame vector; `yaw` the heading."""
         c = self.config
         cov = default_covariance(c.sigma_v) if covariance is None else covariance

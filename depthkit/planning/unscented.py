@@ -36,8 +36,9 @@ def default_covariance(sigma_v: float = 0.2) -> np.ndarray:
     return np.diag([sigma_v**2] * 3 + [0.0] * 3)
 
 
-def sigma_points(mean: np.ndarray, cov: np.ndarray, alpha: float = 1.0, beta: float = 2.0,
-                 kappa: float = 0.0) -> SigmaPoints:
+def sigma_points(
+    mean: np.ndarray, cov: np.ndarray, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0
+) -> SigmaPoints:
     mu = np.asarray(mean, np.float64)
     n = mu.size
     lam = alpha**2 * (n + kappa) - n

@@ -68,8 +68,14 @@ def _random_poses(
 
 
 def _path_poses(
-    world: World, n: int, rng: np.random.Generator, clearance: float, height: tuple[float, float], sigma: float,
-    speed: float = 1.0, step: float = 0.5,
+    world: World,
+    n: int,
+    rng: np.random.Generator,
+    clearance: float,
+    height: tuple[float, float],
+    sigma: float,
+    speed: float = 1.0,
+    step: float = 0.5,
 ) -> list[CameraPose]:
     lo, hi = np.asarray(world.bounds[0]), np.asarray(world.bounds[1])
     ymin, ymax = lo[1] + 2.0, hi[1] - 2.0
@@ -90,8 +96,11 @@ def _path_poses(
     for _ in range(20 * int(course / step) + 100 * n):
         if travelled >= next_frame:
             pitch, roll = _attitude(rng, sigma)
-            out.append(CameraPose(camera_matrix(p, yaw + float(rng.normal(0, math.radians(3))), pitch, roll),
-                                  travelled / speed))
+            out.append(
+                CameraPose(
+                    camera_matrix(p, yaw + float(rng.normal(0, math.radians(3))), pitch, roll), travelled / speed
+                )
+            )
             next_frame += spacing
             if len(out) == n:
                 return out

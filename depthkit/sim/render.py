@@ -154,13 +154,22 @@ class Renderer:
             ) from None
         self._osr._renderer.__class__ = _single_sample_renderer_class(pr)
         self._camera = pr.IntrinsicsCamera(
-            fx=intrinsics.fx, fy=intrinsics.fy, cx=intrinsics.cx + 0.5, cy=intrinsics.cy + 0.5,
-            znear=self.znear_m, zfar=self.max_depth_m,
+            fx=intrinsics.fx,
+            fy=intrinsics.fy,
+            cx=intrinsics.cx + 0.5,
+            cy=intrinsics.cy + 0.5,
+            znear=self.znear_m,
+            zfar=self.max_depth_m,
         )
         self._flags = pr.RenderFlags.FLAT
         # farthest point in range: depth max_depth_m along the ray through an image corner
-        corner = np.array([(max(intrinsics.cx, width - intrinsics.cx) + 1.0) / intrinsics.fx,
-                           (max(intrinsics.cy, height - intrinsics.cy) + 1.0) / intrinsics.fy, 1.0])
+        corner = np.array(
+            [
+                (max(intrinsics.cx, width - intrinsics.cx) + 1.0) / intrinsics.fx,
+                (max(intrinsics.cy, height - intrinsics.cy) + 1.0) / intrinsics.fy,
+                1.0,
+            ]
+        )
         self._cull_radius = self.max_depth_m * float(np.linalg.norm(corner))
         self._world: World | None = None
         self._scene: Any = None
@@ -179,7 +188,9 @@ class Renderer:
             off += len(v)
         pos = np.concatenate(verts).astype(np.float32)
         prim = pr.Primitive(
-            positions=pos, indices=np.concatenate(faces).astype(np.uint32), color_0=id_colors(np.concatenate(ids)),
+            positions=pos,
+            indices=np.concatenate(faces).astype(np.uint32),
+            color_0=id_colors(np.concatenate(ids)),
             mode=pr.constants.GLTF.TRIANGLES,
             material=pr.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0]),
         )

@@ -75,8 +75,12 @@ class Box:
         return _arr(self.center), float(np.linalg.norm(self.half))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "center": list(self.center), "rotation": [list(r) for r in self.rotation],
-                "half": list(self.half)}
+        return {
+            "kind": self.kind,
+            "center": list(self.center),
+            "rotation": [list(r) for r in self.rotation],
+            "half": list(self.half),
+        }
 
 
 @dataclass(frozen=True)
@@ -111,8 +115,13 @@ class Cylinder:
         return 0.5 * (a + b), float(np.hypot(0.5 * np.linalg.norm(b - a), self.radius))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "a": list(self.a), "b": list(self.b), "radius": self.radius,
-                "sections": self.sections}
+        return {
+            "kind": self.kind,
+            "a": list(self.a),
+            "b": list(self.b),
+            "radius": self.radius,
+            "sections": self.sections,
+        }
 
 
 @dataclass(frozen=True)
@@ -133,8 +142,12 @@ class Sphere:
         return _arr(self.center), float(self.radius)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "center": list(self.center), "radius": self.radius,
-                "subdivisions": self.subdivisions}
+        return {
+            "kind": self.kind,
+            "center": list(self.center),
+            "radius": self.radius,
+            "subdivisions": self.subdivisions,
+        }
 
 
 def point_triangle_distance(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -199,8 +212,7 @@ class Convex:
         return c, float(np.linalg.norm(v - c, axis=1).max())
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "vertices": [list(v) for v in self.vertices],
-                "faces": [list(f) for f in self.faces]}
+        return {"kind": self.kind, "vertices": [list(v) for v in self.vertices], "faces": [list(f) for f in self.faces]}
 
 
 @dataclass(frozen=True)

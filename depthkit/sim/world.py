@@ -82,8 +82,15 @@ class WorldConfig:
         if unknown:
             raise ValueError(f"unknown world config keys: {', '.join(sorted(unknown))}")
         kw: dict[str, Any] = dict(d)
-        for k in ("large_size_m", "large_height_m", "wall_length_m", "wall_thickness_m", "thin_width_m",
-                  "thin_length_m", "wire_height_m"):
+        for k in (
+            "large_size_m",
+            "large_height_m",
+            "wall_length_m",
+            "wall_thickness_m",
+            "thin_width_m",
+            "thin_length_m",
+            "wire_height_m",
+        ):
             if k in kw:
                 kw[k] = _pair(kw[k])
         if "radii" in kw:
@@ -107,8 +114,15 @@ class WorldConfig:
         est = sum(length * width / (r * r) for r in self.radii)
         if est > MAX_OBJECTS:
             raise ValueError(f"radii {tuple(self.radii)} would place about {int(est)} objects, more than {MAX_OBJECTS}")
-        for name in ("large_size_m", "large_height_m", "wall_length_m", "wall_thickness_m", "thin_width_m",
-                     "thin_length_m", "wire_height_m"):
+        for name in (
+            "large_size_m",
+            "large_height_m",
+            "wall_length_m",
+            "wall_thickness_m",
+            "thin_width_m",
+            "thin_length_m",
+            "wire_height_m",
+        ):
             lo, hi = getattr(self, name)
             if not (0 < lo <= hi and math.isfinite(hi)):
                 raise ValueError(f"{name} must be a range 0 < low <= high, got ({lo}, {hi})")
@@ -141,13 +155,23 @@ class WorldObject:
     shapes: tuple[Shape, ...]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"instance": self.instance, "label": self.label, "width_m": self.width_m, "thin": self.thin,
-                "shapes": [s.to_dict() for s in self.shapes]}
+        return {
+            "instance": self.instance,
+            "label": self.label,
+            "width_m": self.width_m,
+            "thin": self.thin,
+            "shapes": [s.to_dict() for s in self.shapes],
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> WorldObject:
-        return cls(int(d["instance"]), str(d["label"]), float(d["width_m"]), bool(d["thin"]),
-                   tuple(shape_from_dict(s) for s in d["shapes"]))
+        return cls(
+            int(d["instance"]),
+            str(d["label"]),
+            float(d["width_m"]),
+            bool(d["thin"]),
+            tuple(shape_from_dict(s) for s in d["shapes"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -171,15 +195,22 @@ class World:
         return self.objects[instance - 1]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "config": self.config.to_dict(), "bounds": [list(b) for b in self.bounds],
-                "objects": [o.to_dict() for o in self.objects]}
+        return {
+            "name": self.name,
+            "config": self.config.to_dict(),
+            "bounds": [list(b) for b in self.bounds],
+            "objects": [o.to_dict() for o in self.objects],
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> World:
         lo, hi = d["bounds"]
-        return cls(str(d["name"]), WorldConfig.from_dict(d["config"]),
-                   tuple(WorldObject.from_dict(o) for o in d["objects"]),
-                   (tuple(float(x) for x in lo), tuple(float(x) for x in hi)))  # type: ignore[arg-type]
+        return cls(
+            str(d["name"]),
+            WorldConfig.from_dict(d["config"]),
+            tuple(WorldObject.from_dict(o) for o in d["objects"]),
+            (tuple(float(x) for x in lo), tuple(float(x) for x in hi)),  # type: ignore[arg-type]
+        )
 
 
 def _t3(v: np.ndarray) -> tuple[float, float, float]:

@@ -6,9 +6,9 @@ from depthkit.store.writer import FRAME_CODEC, ShardWriter, Source, quantize_dep
 
 __all__ = [
     "FORMAT",
-    "VERSION",
     "FRAMES_PER_SHARD",
     "FRAME_CODEC",
+    "VERSION",
     "Shard",
     "ShardWriter",
     "Source",

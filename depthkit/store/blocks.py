@@ -20,9 +20,15 @@ import zarr
 from zarr.core.buffer import cpu, default_buffer_prototype
 from zarr.core.sync import sync
 
-__all__ = ["read_block", "write_block", "fast_layout"]
+__all__ = ["fast_layout", "read_block", "write_block"]
 
 _EMPTY = np.uint64(2**64 - 1)
+
+
+def _inner_codec(arr: zarr.Array) -> Any:
+    """The compressor inside the sharding codec of a `fast_layout` array."""
+    meta: Any = arr.metadata
+    return meta.codecs[0].codecs[1]
 
 
 def fast_layout(arr: zarr.Array) -> bool:
@@ -34,7 +40,10 @@ def fast_layout(arr: zarr.Array) -> bool:
     sharding = codecs[0]
     inner = [type(c).__name__ for c in sharding.codecs]
     index = [type(c).__name__ for c in sharding.index_codecs]
-    if inner not in (["BytesCodec", "BloscCodec"], ["BytesCodec", "ZstdCodec"]) or index != ["BytesCodec", "Crc32cCodec"]:
+    if inner not in (["BytesCodec", "BloscCodec"], ["BytesCodec", "ZstdCodec"]) or index != [
+        "BytesCodec",
+        "Crc32cCodec",
+    ]:
         return False
     if str(getattr(sharding.index_location, "value", sharding.index_location)) != "end":
         return False
@@ -72,7 +81,7 @@ def read_block(arr: zarr.Array, shard_index: int) -> np.ndarray:
     raw = buf.as_numpy_array().tobytes() if hasattr(buf, "as_numpy_array") else bytes(buf.to_bytes())
     index = np.frombuffer(raw, dtype="<u8", count=2 * per, offset=len(raw) - 16 * per - 4).reshape(per, 2)
     fill = arr.fill_value
-    zstd = type(arr.metadata.codecs[0].codecs[1]).__name__ == "ZstdCodec"  # type: ignore[attr-defined]
+    zstd = type(_inner_codec(arr)).__name__ == "ZstdCodec"
     for j in range(stop - start):
         offset, nbytes = index[j]
         if offset == _EMPTY:
@@ -100,7 +109,7 @@ def write_block(arr: zarr.Array, shard_index: int, frames: np.ndarray) -> None:
     if not fast_layout(arr):
         arr[start : start + len(frames)] = frames
         return
-    codec: Any = arr.metadata.codecs[0].codecs[1]  # type: ignore[attr-defined]
+    codec = _inner_codec(arr)
     if type(codec).__name__ == "ZstdCodec":
 
         def encode(frame: np.ndarray) -> bytes:

@@ -9,21 +9,21 @@ from __future__ import annotations
 from typing import Final
 
 __all__ = [
-    "FORMAT",
-    "VERSION",
     "ATTRS_KEY",
-    "SHARDS",
-    "EPISODES",
     "DATAPOINTS",
-    "STAGING",
-    "SOURCE_KINDS",
+    "DEFAULT_DEPTH_UNIT_M",
+    "DEFAULT_HEIGHT",
+    "DEFAULT_MAX_DEPTH_M",
+    "DEFAULT_WIDTH",
+    "EPISODES",
+    "FORMAT",
+    "FRAMES_PER_SHARD",
     "FRAME_ARRAYS",
     "OBJECT_COLUMNS",
-    "FRAMES_PER_SHARD",
-    "DEFAULT_HEIGHT",
-    "DEFAULT_WIDTH",
-    "DEFAULT_DEPTH_UNIT_M",
-    "DEFAULT_MAX_DEPTH_M",
+    "SHARDS",
+    "SOURCE_KINDS",
+    "STAGING",
+    "VERSION",
 ]
 
 FORMAT: Final = "depthkit.store"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from typing import Any, cast
 
 import zarr
 
@@ -45,7 +46,7 @@ def migrate(path: str | os.PathLike[str]) -> list[int]:
             raise StoreVersionError(f"{path}: no migration from format version {version}")
         group = zarr.open_group(str(path), mode="r+")
         step(group)
-        attrs = dict(group.attrs[fmt.ATTRS_KEY])
+        attrs = dict(cast(dict[str, Any], group.attrs[fmt.ATTRS_KEY]))
         attrs["version"] = version + 1
         group.attrs[fmt.ATTRS_KEY] = attrs
         passed.append(version)

@@ -12,7 +12,7 @@ import jsonschema
 
 from depthkit.errors import StoreError
 
-__all__ = ["load_schema", "validate", "schema_path"]
+__all__ = ["load_schema", "schema_path", "validate"]
 
 
 def schema_path(name: str) -> Path:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import zarr
@@ -26,7 +26,7 @@ from depthkit.store import format as fmt
 from depthkit.store.blocks import read_block
 from depthkit.store.schema import validate
 
-__all__ = ["Store", "Shard", "StoreMeta", "open_store", "create_store"]
+__all__ = ["Shard", "Store", "StoreMeta", "create_store", "open_store"]
 
 Mode = Literal["r", "a"]
 
@@ -62,6 +62,11 @@ def _local_path(path: str) -> Path:
     return Path(path.removeprefix("file://"))
 
 
+def _depthkit_attrs(group: zarr.Group) -> dict[str, Any]:
+    """The depthkit attributes of `group` (zarr types them as any JSON value), empty if absent."""
+    return cast(dict[str, Any], group.attrs.get(fmt.ATTRS_KEY, {}))
+
+
 class Shard:
     """One committed shard: attributes at hand, arrays opened on first use."""
 
@@ -70,7 +75,7 @@ class Shard:
         self.id = shard_id
         self.root = root
         self._group = group
-        attrs = dict(group.attrs.get(fmt.ATTRS_KEY, {}))
+        attrs = dict(_depthkit_attrs(group))
         validate(attrs, "store.schema.json", "shard", f"{store.path}/{root}/{shard_id}")
         self.attrs: dict[str, Any] = attrs
 
@@ -202,7 +207,7 @@ class Store:
             warnings.simplefilter("ignore")
             ids = []
             for name, member in grp.groups():
-                if member.attrs.get(fmt.ATTRS_KEY, {}).get("complete") is True:
+                if _depthkit_attrs(member).get("complete") is True:
                     ids.append(name)
         return sorted(ids)
 
@@ -214,7 +219,7 @@ class Store:
             member = grp[shard_id]
         except KeyError:
             raise StoreError(f"{self.path}: no {root[:-1]} {shard_id!r}") from None
-        if not isinstance(member, zarr.Group) or member.attrs.get(fmt.ATTRS_KEY, {}).get("complete") is not True:
+        if not isinstance(member, zarr.Group) or _depthkit_attrs(member).get("complete") is not True:
             raise StoreError(f"{self.path}: no committed {root[:-1]} {shard_id!r}")
         return Shard(self, shard_id, member, root)
 
@@ -272,7 +277,9 @@ def _read_meta(path: str, group: zarr.Group) -> StoreMeta:
         )
     validate(attrs, "store.schema.json", "root", path)
     if version != fmt.VERSION:
-        raise StoreVersionError(f"{path}: store format version {version} needs migration: run 'depthkit migrate {path}'")
+        raise StoreVersionError(
+            f"{path}: store format version {version} needs migration: run 'depthkit migrate {path}'"
+        )
     return StoreMeta(
         height=int(attrs["height"]),
         width=int(attrs["width"]),

@@ -34,8 +34,14 @@ def summarize(store: Store) -> dict[str, Any]:
         )
         raw += n * (per_frame + 8)
         shards.append(
-            {"id": shard.id, "kind": shard.kind, "sequence": shard.sequence, "frames": n, "labeled_frames": labeled,
-             "bytes": size}
+            {
+                "id": shard.id,
+                "kind": shard.kind,
+                "sequence": shard.sequence,
+                "frames": n,
+                "labeled_frames": labeled,
+                "bytes": size,
+            }
         )
     frames = sum(k["frames"] for k in kinds.values())
     return {

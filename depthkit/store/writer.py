@@ -31,7 +31,7 @@ from depthkit.store.blocks import write_block
 from depthkit.store.schema import validate
 from depthkit.store.store import Store, utc_now
 
-__all__ = ["ShardWriter", "Source", "FRAME_CODEC", "quantize_depth", "write_objects"]
+__all__ = ["FRAME_CODEC", "ShardWriter", "Source", "quantize_depth", "write_objects"]
 
 # Chosen by bench/store.py: on disparity-quantised stereo depth, plain zstd level 1 gives a
 # lossless ratio above 2 (blosc lz4/bitshuffle stays near 1.5) and decodes fastest of
@@ -181,7 +181,9 @@ class ShardWriter:
         if j == 0:
             self._new_block()
         block = self._block
-        depth, ok = quantize_depth(depth_m, self.store.meta.depth_unit_m, self.store.meta.max_depth_m, block["depth"][j])
+        depth, ok = quantize_depth(
+            depth_m, self.store.meta.depth_unit_m, self.store.meta.max_depth_m, block["depth"][j]
+        )
         if valid is not None:
             ok &= valid
             depth[~ok] = 0
@@ -197,8 +199,10 @@ class ShardWriter:
         self._timestamps.append(int(timestamp_ns))
         if step:
             if self._n and set(step) != set(self._steps):
-                raise InputError(f"{self.shard_id}: frame {self._n} has step values {sorted(step)}, "
-                                 f"earlier frames {sorted(self._steps)}")
+                raise InputError(
+                    f"{self.shard_id}: frame {self._n} has step values {sorted(step)}, "
+                    f"earlier frames {sorted(self._steps)}"
+                )
             for key, value in step.items():
                 self._steps.setdefault(key, []).append(np.asarray(value))
         index = self._n
@@ -229,9 +233,7 @@ class ShardWriter:
         """Add source-specific facts to the shard's ``extra`` attributes before commit."""
         self._attrs.setdefault("extra", {}).update(facts)
 
-    def add_object(
-        self, frame: int, instance: int, *, pixels: int, width_m: float, thin: bool, label: str
-    ) -> None:
+    def add_object(self, frame: int, instance: int, *, pixels: int, width_m: float, thin: bool, label: str) -> None:
         """One row of the objects table, for an instance id present in `frame`."""
         o = self._objects
         o.frame.append(frame)

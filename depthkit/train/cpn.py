@@ -32,8 +32,15 @@ from depthkit.train.checkpoint import load_checkpoint, save_checkpoint
 from depthkit.train.plot import save_line_chart
 from depthkit.train.sevae import TrainingError
 
-__all__ = ["CPNTrainConfig", "image_datapoints", "latent_datapoints", "load_cpn", "roc_auc", "step_metrics",
-           "train_cpn"]
+__all__ = [
+    "CPNTrainConfig",
+    "image_datapoints",
+    "latent_datapoints",
+    "load_cpn",
+    "roc_auc",
+    "step_metrics",
+    "train_cpn",
+]
 
 
 @dataclass(frozen=True)
@@ -100,11 +107,17 @@ def latent_datapoints(store_path: str, datapoints: str, vae: str) -> dict[str, n
     shards = [store.shard(sid, fmt.EPISODES) for sid in attrs["shards"]]
     lat = [{n: np.asarray(s.array(n)[:]) for n in LATENT_ARRAYS} for s in shards]
     episodes = [np.asarray(s.array("episode")[:]) for s in shards]
-    latent = np.stack([lat[e][LATENT_ARRAYS[int(f)]][fr] for e, fr, f in zip(dp.episode, dp.frame, dp.flipped,
-                                                                             strict=True)])
+    latent = np.stack(
+        [lat[e][LATENT_ARRAYS[int(f)]][fr] for e, fr, f in zip(dp.episode, dp.frame, dp.flipped, strict=True)]
+    )
     key = np.array([e * 100_000 + episodes[e][fr] for e, fr in zip(dp.episode, dp.frame, strict=True)])
-    return {"latent": latent.astype(np.float32), "state": dp.state, "actions": dp.actions, "labels": dp.labels,
-            "episode_key": key}
+    return {
+        "latent": latent.astype(np.float32),
+        "state": dp.state,
+        "actions": dp.actions,
+        "labels": dp.labels,
+        "episode_key": key,
+    }
 
 
 def image_datapoints(store_path: str, datapoints: str, size: tuple[int, int] | None) -> dict[str, np.ndarray]:
@@ -132,8 +145,15 @@ def image_datapoints(store_path: str, datapoints: str, size: tuple[int, int] | N
             images[sel[k : k + 256]] = d.numpy().astype(np.float16)
     episodes = [np.asarray(store.shard(sid, fmt.EPISODES).array("episode")[:]) for sid in attrs["shards"]]
     key = np.array([e * 100_000 + episodes[e][fr] for e, fr in zip(dp.episode, dp.frame, strict=True)])
-    return {"images": images, "image_index": inverse.astype(np.int64), "flipped": dp.flipped, "state": dp.state,
-            "actions": dp.actions, "labels": dp.labels, "episode_key": key}
+    return {
+        "images": images,
+        "image_index": inverse.astype(np.int64),
+        "flipped": dp.flipped,
+        "state": dp.state,
+        "actions": dp.actions,
+        "labels": dp.labels,
+        "episode_key": key,
+    }
 
 
 class _Inputs:
@@ -180,13 +200,14 @@ def load_cpn(checkpoint: str | Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     """The CPN (or end-to-end baseline) of a checkpoint, in eval mode, and its saved state."""
     state = load_checkpoint(checkpoint, kind="cpn")
     size = tuple(state["input_size"]) if state.get("input_size") else None
-    model = _make_model(bool(state.get("end_to_end")), size, state["model_config"])  # type: ignore[arg-type]
+    model = _make_model(bool(state.get("end_to_end")), size, state["model_config"])
     model.load_state_dict(state["model"])
     return model.eval(), state
 
 
-def _predict(model: torch.nn.Module, inputs: _Inputs, data: dict[str, torch.Tensor], idx: np.ndarray,
-             chunk: int) -> np.ndarray:
+def _predict(
+    model: torch.nn.Module, inputs: _Inputs, data: dict[str, torch.Tensor], idx: np.ndarray, chunk: int
+) -> np.ndarray:
     model.eval()
     out = []
     with torch.no_grad():
@@ -210,7 +231,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
 
         size = parse_size(config.size) if config.size else None
         arrays = image_datapoints(config.store, config.datapoints, size)
-        size = tuple(arrays["images"].shape[-2:])  # type: ignore[assignment]
+        size = tuple(arrays["images"].shape[-2:])
         model_config: dict[str, Any] = CPNConfig().to_dict()
     else:
         if not config.vae:
@@ -251,8 +272,9 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
                 b = torch.from_numpy(order[k : k + config.batch])
                 loss = cpn_loss(model(inputs(b), data["state"][b], data["actions"][b]), data["labels"][b])
                 if not torch.isfinite(loss):
-                    raise TrainingError(f"{run}: loss became {float(loss)} at epoch {epoch + 1}; "
-                                        f"the last good checkpoint is {last}")
+                    raise TrainingError(
+                        f"{run}: loss became {float(loss)} at epoch {epoch + 1}; the last good checkpoint is {last}"
+                    )
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -263,17 +285,32 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
                 labels = arrays["labels"][val_idx]
                 per = step_metrics(probs, labels)
                 const = step_metrics(np.full_like(probs, base_rate), labels)["bce"]
-                row |= {"val_bce": float(np.mean(per["bce"])), "val_auc_min": _nan_safe(np.nanmin, per["auc"]),
-                        "val_f1": _nan_safe(np.nanmean, per["f1"]), "base_rate_bce": float(np.mean(const))}
-                save_line_chart(run / "val_steps.png", {k: per[k] for k in ("bce", "precision", "recall", "f1", "auc")},
-                                x=list(range(1, labels.shape[1] + 1)), xlabel="horizon step",
-                                title=f"validation per step, epoch {epoch + 1}")
+                row |= {
+                    "val_bce": float(np.mean(per["bce"])),
+                    "val_auc_min": _nan_safe(np.nanmin, per["auc"]),
+                    "val_f1": _nan_safe(np.nanmean, per["f1"]),
+                    "base_rate_bce": float(np.mean(const)),
+                }
+                save_line_chart(
+                    run / "val_steps.png",
+                    {k: per[k] for k in ("bce", "precision", "recall", "f1", "auc")},
+                    x=list(range(1, labels.shape[1] + 1)),
+                    xlabel="horizon step",
+                    title=f"validation per step, epoch {epoch + 1}",
+                )
                 (run / "val_steps.json").write_text(json.dumps(per))
             metrics.append(row)
-            state = {"epoch": epoch + 1, "config": asdict(config), "model_config": model_config,
-                     "end_to_end": config.end_to_end, "input_size": list(size) if size else None,
-                     "model": model.state_dict(), "optimizer": opt.state_dict(), "metrics": metrics,
-                     "torch_rng": torch.get_rng_state()}
+            state = {
+                "epoch": epoch + 1,
+                "config": asdict(config),
+                "model_config": model_config,
+                "end_to_end": config.end_to_end,
+                "input_size": list(size) if size else None,
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "metrics": metrics,
+                "torch_rng": torch.get_rng_state(),
+            }
             save_checkpoint(last, state, kind="cpn")
             score = row.get("val_bce", row["train_bce"])
             if score < best:
@@ -281,8 +318,10 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
                 save_checkpoint(run / "best.pt", state, kind="cpn")
             _write_metrics(run, metrics)
             progress.update(task, completed=epoch + 1, rate=f"bce {row.get('val_bce', row['train_bce']):.3f}")
-    say(f"run {run}: {len(metrics)} epochs; " + ", ".join(f"{k} {v:.4g}" for k, v in metrics[-1].items()
-                                                         if k != "epoch"))
+    say(
+        f"run {run}: {len(metrics)} epochs; "
+        + ", ".join(f"{k} {v:.4g}" for k, v in metrics[-1].items() if k != "epoch")
+    )
     return run
 
 

@@ -18,9 +18,9 @@ __all__ = ["Batch", "prepare_batch", "resize_batch"]
 Batch = dict[str, torch.Tensor]
 
 
-def resize_batch(depth: torch.Tensor, valid: torch.Tensor, weight: torch.Tensor, size: tuple[int, int]) -> tuple[
-    torch.Tensor, torch.Tensor, torch.Tensor
-]:
+def resize_batch(
+    depth: torch.Tensor, valid: torch.Tensor, weight: torch.Tensor, size: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(B,1,H,W) depth, valid, weight at `size`; see the module docstring for the rule."""
     h, w = depth.shape[-2:]
     if (h, w) == tuple(size):
@@ -40,9 +40,9 @@ def resize_batch(depth: torch.Tensor, valid: torch.Tensor, weight: torch.Tensor,
     return d, v, wt
 
 
-def prepare_batch(batch: Batch, size: tuple[int, int], device: torch.device) -> tuple[
-    torch.Tensor, torch.Tensor, torch.Tensor
-]:
+def prepare_batch(
+    batch: Batch, size: tuple[int, int], device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """depth, valid, weight of a loader batch on `device`, resized to `size`."""
     depth = batch["depth"].to(device, non_blocking=True)
     valid = batch["valid"].to(device, non_blocking=True)

@@ -54,8 +54,18 @@ __all__ = ["SeVAEConfig", "TrainResult", "TrainingError", "load_model", "montage
 
 CONFIG_SCHEMA = "sevae-config.schema.json"
 LAST = "last.pt"
-METRIC_FIELDS = ["epoch", "train_loss", "train_recon", "train_kl", "val_loss", "val_recon", "val_kl",
-                 "frames_per_s", "seconds", "lr"]
+METRIC_FIELDS = [
+    "epoch",
+    "train_loss",
+    "train_recon",
+    "train_kl",
+    "val_loss",
+    "val_recon",
+    "val_kl",
+    "frames_per_s",
+    "seconds",
+    "lr",
+]
 # Fields a resumed run may change; every other field must match the run's config.json.
 RESUMABLE = frozenset({"epochs", "workers", "lr", "resume"})
 
@@ -171,10 +181,19 @@ def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:
         if f.name == "size" and config.size is None:
             continue
         if getattr(saved, f.name) != getattr(config, f.name):
-            raise InputError(f"{run}: --resume with {f.name}={getattr(config, f.name)!r} but the run was started "
-                             f"with {getattr(saved, f.name)!r}")
-    return replace(saved, epochs=config.epochs, workers=config.workers, lr=config.lr, resume=True,
-                   store=config.store, out=config.out)
+            raise InputError(
+                f"{run}: --resume with {f.name}={getattr(config, f.name)!r} but the run was started "
+                f"with {getattr(saved, f.name)!r}"
+            )
+    return replace(
+        saved,
+        epochs=config.epochs,
+        workers=config.workers,
+        lr=config.lr,
+        resume=True,
+        store=config.store,
+        out=config.out,
+    )
 
 
 # -- pictures and metrics ---------------------------------------------------------------------
@@ -237,8 +256,15 @@ def _epoch_seed(seed: int, epoch: int, rank: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, rank]).generate_state(1, dtype=np.uint64)[0] >> 1)
 
 
-def _evaluate(model: nn.Module, loader: Any, size: tuple[int, int], device: torch.device, beta: float,
-              vanilla: bool, distributed: bool) -> tuple[float, float, float]:
+def _evaluate(
+    model: nn.Module,
+    loader: Any,
+    size: tuple[int, int],
+    device: torch.device,
+    beta: float,
+    vanilla: bool,
+    distributed: bool,
+) -> tuple[float, float, float]:
     model.eval()
     sums = [0.0, 0.0, 0.0, 0.0]
     with torch.no_grad():
@@ -247,8 +273,12 @@ def _evaluate(model: nn.Module, loader: Any, size: tuple[int, int], device: torc
             logits, mu, logvar = model(x)
             terms = sevae_loss(logits, x, valid, None if vanilla else weight, mu, logvar, beta)
             n = x.shape[0]
-            sums = [sums[0] + float(terms.total) * n, sums[1] + float(terms.recon) * n,
-                    sums[2] + float(terms.kl) * n, sums[3] + n]
+            sums = [
+                sums[0] + float(terms.total) * n,
+                sums[1] + float(terms.recon) * n,
+                sums[2] + float(terms.kl) * n,
+                sums[3] + n,
+            ]
     total, recon, kl, count = _reduce_sums(sums, device, distributed)
     model.train()
     if count == 0:
@@ -270,8 +300,9 @@ def train_sevae(config: SeVAEConfig, say: Callable[[str], None] | None = None) -
             dist.destroy_process_group()
 
 
-def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: int, local_rank: int,
-           distributed: bool) -> TrainResult:
+def _train(
+    config: SeVAEConfig, say: Callable[[str], None], rank: int, world: int, local_rank: int, distributed: bool
+) -> TrainResult:
     run = Path(config.out)
     if config.resume:
         config = _resume_config(config, run)
@@ -314,12 +345,19 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
             val_ds = StoreDataset(config.store, config.split, "val", flip=False)
         except DataError:
             val_ds = None
-    val_loader = None if val_ds is None else make_loader(
-        val_ds, batch_size=config.batch, workers=0, shuffle=False, seed=config.seed, distributed=distributed)
+    val_loader = (
+        None
+        if val_ds is None
+        else make_loader(
+            val_ds, batch_size=config.batch, workers=0, shuffle=False, seed=config.seed, distributed=distributed
+        )
+    )
     show_ds = val_ds if val_ds is not None else StoreDataset(config.store, config.split, "train", flip=False)
     show = [show_ds[i] for i in _montage_frames(show_ds)] if is_main else []
-    say(f"training {'vanilla VAE' if config.vanilla else 'seVAE'} at {config.size} on {len(train_ds)} frames"
-        f"{'' if val_ds is None else f' (val {len(val_ds)})'}, {world} process(es), {device}")
+    say(
+        f"training {'vanilla VAE' if config.vanilla else 'seVAE'} at {config.size} on {len(train_ds)} frames"
+        f"{'' if val_ds is None else f' (val {len(val_ds)})'}, {world} process(es), {device}"
+    )
 
     last = run / LAST
     with make_progress() as progress:
@@ -327,8 +365,14 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
         for epoch in range(start_epoch, config.epochs):
             torch.manual_seed(_epoch_seed(config.seed, epoch, rank))
             # a fresh loader per epoch: its workers are seeded from the RNG just reset
-            train_loader = make_loader(train_ds, batch_size=config.batch, workers=config.workers, shuffle=True,
-                                       seed=config.seed, distributed=distributed)
+            train_loader = make_loader(
+                train_ds,
+                batch_size=config.batch,
+                workers=config.workers,
+                shuffle=True,
+                seed=config.seed,
+                distributed=distributed,
+            )
             train_loader.sampler.set_epoch(epoch)  # type: ignore[attr-defined]
             progress.reset(task, total=len(train_loader), description=f"epoch {epoch + 1}/{config.epochs}")
             net.train()
@@ -344,26 +388,51 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], rank: int, world: in
                 terms.total.backward()
                 optimizer.step()
                 n = x.shape[0]
-                sums = [sums[0] + float(terms.total.detach()) * n, sums[1] + float(terms.recon.detach()) * n,
-                        sums[2] + float(terms.kl.detach()) * n, sums[3] + n]
+                sums = [
+                    sums[0] + float(terms.total.detach()) * n,
+                    sums[1] + float(terms.recon.detach()) * n,
+                    sums[2] + float(terms.kl.detach()) * n,
+                    sums[3] + n,
+                ]
                 fps = sums[3] * world / max(time.perf_counter() - t0, 1e-9)
                 progress.update(task, advance=1, rate=f"loss {sums[0] / sums[3]:.1f} · {fps:.0f} frames/s")
             seconds = time.perf_counter() - t0
             total, recon, kl, count = _reduce_sums(sums, device, distributed)
-            v_total, v_recon, v_kl = (math.nan, math.nan, math.nan) if val_loader is None else _evaluate(
-                net, val_loader, size, device, config.beta, config.vanilla, distributed)
-            row = {"epoch": float(epoch + 1), "train_loss": total / count, "train_recon": recon / count,
-                   "train_kl": kl / count, "val_loss": v_total, "val_recon": v_recon, "val_kl": v_kl,
-                   "frames_per_s": count / seconds,
-                   "seconds": seconds, "lr": config.lr}
+            v_total, v_recon, v_kl = (
+                (math.nan, math.nan, math.nan)
+                if val_loader is None
+                else _evaluate(net, val_loader, size, device, config.beta, config.vanilla, distributed)
+            )
+            row = {
+                "epoch": float(epoch + 1),
+                "train_loss": total / count,
+                "train_recon": recon / count,
+                "train_kl": kl / count,
+                "val_loss": v_total,
+                "val_recon": v_recon,
+                "val_kl": v_kl,
+                "frames_per_s": count / seconds,
+                "seconds": seconds,
+                "lr": config.lr,
+            }
             metrics.append(row)
             if is_main:
-                save_checkpoint(last, {"epoch": epoch + 1, "config": config.to_json(), "model": model.state_dict(),
-                                       "optimizer": optimizer.state_dict(), "metrics": metrics})
+                save_checkpoint(
+                    last,
+                    {
+                        "epoch": epoch + 1,
+                        "config": config.to_json(),
+                        "model": model.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "metrics": metrics,
+                    },
+                )
                 _write_metrics(run, metrics)
                 _save_montage(run / f"recon_epoch{epoch + 1:03d}.png", model, show, size, device)
-                say(f"epoch {epoch + 1}/{config.epochs}: loss {row['train_loss']:.2f} (recon {row['train_recon']:.2f},"
-                    f" kl {row['train_kl']:.2f}), val {v_total:.2f}, {row['frames_per_s']:.0f} frames/s")
+                say(
+                    f"epoch {epoch + 1}/{config.epochs}: loss {row['train_loss']:.2f} (recon {row['train_recon']:.2f},"
+                    f" kl {row['train_kl']:.2f}), val {v_total:.2f}, {row['frames_per_s']:.0f} frames/s"
+                )
     return TrainResult(run=run, checkpoint=last, epochs=config.epochs, metrics=metrics)
 
 
@@ -377,12 +446,15 @@ def _nan_message(run: Path, last: Path, metrics: list[dict[str, float]], value: 
         kept = f"the last good checkpoint {last} (after epoch {done}) is kept"
     else:
         kept = "no checkpoint had been written yet"
-    return (f"{run}: loss became {value} at epoch {epoch + 1}, step {step + 1}; training stopped and {kept}. "
-            "Try a lower --lr.")
+    return (
+        f"{run}: loss became {value} at epoch {epoch + 1}, step {step + 1}; training stopped and {kept}. "
+        "Try a lower --lr."
+    )
 
 
-def _save_montage(path: Path, model: SeVAE, items: list[dict[str, torch.Tensor]], size: tuple[int, int],
-                  device: torch.device) -> None:
+def _save_montage(
+    path: Path, model: SeVAE, items: list[dict[str, torch.Tensor]], size: tuple[int, int], device: torch.device
+) -> None:
     if not items:
         return
     batch = {k: torch.stack([it[k] for it in items]) for k in ("depth", "valid", "weight")}
@@ -391,5 +463,9 @@ def _save_montage(path: Path, model: SeVAE, items: list[dict[str, torch.Tensor]]
     model.eval()
     recon = model.reconstruct(x)
     model.train(was_training)
-    save_png(path, montage(x[:, 0].cpu().numpy(), valid[:, 0].cpu().numpy(), weight[:, 0].cpu().numpy(),
-                           recon[:, 0].cpu().numpy()))
+    save_png(
+        path,
+        montage(
+            x[:, 0].cpu().numpy(), valid[:, 0].cpu().numpy(), weight[:, 0].cpu().numpy(), recon[:, 0].cpu().numpy()
+        ),
+    )

@@ -34,8 +34,17 @@ def test_user_errors_exit_2_with_one_line(tmp_path: Path) -> None:
 def test_demo_runs_every_stage_and_writes_pictures(tmp_path: Path) -> None:
     from depthkit.demo import DemoSize, run_demo
 
-    tiny = DemoSize(recording_frames=6, nyu_frames=3, sim_worlds=2, sim_frames=8, sevae_epochs=1, episodes=2,
-                    episode_timeout_s=4.0, cpn_epochs=1, nav_distance_m=3.0)
+    tiny = DemoSize(
+        recording_frames=6,
+        nyu_frames=3,
+        sim_worlds=2,
+        sim_frames=8,
+        sevae_epochs=1,
+        episodes=2,
+        episode_timeout_s=4.0,
+        cpn_epochs=1,
+        nav_distance_m=3.0,
+    )
     lines: list[str] = []
     made = run_demo(tmp_path / "demo", say=lines.append, size=tiny)
     assert {"preview", "export", "recon", "episode", "cpn", "nav"} <= set(made)

@@ -13,8 +13,13 @@ def add_sequence(store, name: str, n: int, kind: str = "sim", rods: bool = True,
     """A shard whose frame f has depth (f+1) cm everywhere and a 2x30 rod of id 1 (thin)."""
     h, w = store.meta.height, store.meta.width
     rng = np.random.default_rng(seed)
-    with ShardWriter(store, name, source=Source(kind, f"test://{name}", f"{abs(hash(name)) % 16**8:064x}"),
-                     sequence=name, intrinsics=Intrinsics(50, 50, w / 2, h / 2)) as wr:
+    with ShardWriter(
+        store,
+        name,
+        source=Source(kind, f"test://{name}", f"{abs(hash(name)) % 16**8:064x}"),
+        sequence=name,
+        intrinsics=Intrinsics(50, 50, w / 2, h / 2),
+    ) as wr:
         for f in range(n):
             depth = np.full((h, w), 0.5 + 0.01 * f, np.float32)
             depth[:, : w // 4] = rng.uniform(1, 3, (h, w // 4))  # asymmetric: flips show

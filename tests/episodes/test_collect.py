@@ -40,8 +40,14 @@ def test_first_collision_label_is_where_the_wall_is(renderer) -> None:
     world = wall_world(6.0)
     cfg = CollectConfig(episodes=1, timeout_s=10.0, timing=Timing(horizon=15))
     start = RobotState(position=np.array([0.0, 0.0, 2.0]))
-    rec = fly_episode(world, lambda pose: renderer.render(world, pose), cfg, np.random.default_rng(0),
-                      start=start, policy=lambda k, s: np.array([1.5, 0, 0, 0], np.float32))
+    rec = fly_episode(
+        world,
+        lambda pose: renderer.render(world, pose),
+        cfg,
+        np.random.default_rng(0),
+        start=start,
+        policy=lambda k, s: np.array([1.5, 0, 0, 0], np.float32),
+    )
     assert rec.end == "collision"
     k_c = len(rec) - 1
     # geometry: the sphere (r = 0.3) touches the wall face at x = 6.0 when its centre passes 5.7
@@ -50,8 +56,14 @@ def test_first_collision_label_is_where_the_wall_is(renderer) -> None:
         s = robot.act(s, np.array([1.5, 0, 0, 0], np.float32))[-1]
     assert s.position[0] < 5.7
     assert robot.act(s, np.array([1.5, 0, 0, 0], np.float32))[-1].position[0] >= 5.7 - 1.5 * cfg.timing.dt * 10
-    dp = episode_datapoints(np.stack(rec.partial), np.stack(rec.actions), np.array(rec.collided),
-                            horizon=15, v_max=2.0, rng=np.random.default_rng(0))
+    dp = episode_datapoints(
+        np.stack(rec.partial),
+        np.stack(rec.actions),
+        np.array(rec.collided),
+        horizon=15,
+        v_max=2.0,
+        rng=np.random.default_rng(0),
+    )
     first = int(np.argmax(dp.labels[0])) if dp.labels[0].any() else None
     assert first == (k_c if k_c < 15 else None)
     # the wall fills the view before the crash and is nearer than at the start
@@ -71,10 +83,22 @@ def test_flipped_actions_in_the_mirrored_world_mirror_everything(renderer) -> No
     plan = [np.array([1.8, rng.uniform(-0.6, 0.6), 0.0, rng.uniform(-0.3, 0.3)], np.float32) for _ in range(40)]
     start = RobotState(position=np.array([0.0, 0.3, 2.0]), yaw=0.1)
     start_m = RobotState(position=np.array([0.0, -0.3, 2.0]), yaw=-0.1)
-    a = fly_episode(world, lambda p: renderer.render(world, p), cfg, np.random.default_rng(0), start=start,
-                    policy=lambda k, s: plan[k])
-    b = fly_episode(mirrored, lambda p: renderer.render(mirrored, p), cfg, np.random.default_rng(0),
-                    start=start_m, policy=lambda k, s: flip_actions(plan[k]))
+    a = fly_episode(
+        world,
+        lambda p: renderer.render(world, p),
+        cfg,
+        np.random.default_rng(0),
+        start=start,
+        policy=lambda k, s: plan[k],
+    )
+    b = fly_episode(
+        mirrored,
+        lambda p: renderer.render(mirrored, p),
+        cfg,
+        np.random.default_rng(0),
+        start=start_m,
+        policy=lambda k, s: flip_actions(plan[k]),
+    )
     assert len(a) == len(b) and a.collided == b.collided
     for sa, sb in zip(a.states, b.states, strict=True):
         np.testing.assert_allclose(sa.position * [1, -1, 1], sb.position, atol=1e-9)

@@ -61,7 +61,7 @@ def test_flip_negates_the_mirrored_components_and_twice_is_identity() -> None:
     dp = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
     both = with_flips(dp)
     assert len(both) == 2 * len(dp) and both.flipped.sum() == len(dp)
-    np.testing.assert_array_equal(both.labels[len(dp):], dp.labels)
+    np.testing.assert_array_equal(both.labels[len(dp) :], dp.labels)
 
 
 def test_held_primitive_is_a_constant_sequence_in_the_frame_of_its_first_step() -> None:
@@ -75,6 +75,7 @@ def test_held_primitive_is_a_constant_sequence_in_the_frame_of_its_first_step() 
     actions = np.stack([from_reference(ref, y) for y in yaws])
     assert actions[3, 3] < a0[3]  # re-expressed per step, the steering angle shrinks
     s, _, c = episode(6, False)
-    dp = episode_datapoints(s, actions, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0),
-                            references=refs, yaws=yaws)
+    dp = episode_datapoints(
+        s, actions, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0), references=refs, yaws=yaws
+    )
     np.testing.assert_allclose(dp.actions[0], np.repeat(a0[None], T, axis=0), atol=1e-6)

@@ -48,7 +48,7 @@ def test_acceleration_and_yaw_rate_limits() -> None:
 
 
 def test_action_is_in_the_vehicle_frame() -> None:
-    s = RobotState(position=np.zeros(3) + [0, 0, 2], yaw=np.pi / 2)
+    s = RobotState(position=np.array([0.0, 0.0, 2.0]), yaw=np.pi / 2)
     end, _ = fly([1.0, 0.0, 0.0, 0.0], state=s)
     np.testing.assert_allclose(end.velocity, [0.0, 1.0, 0.0], atol=1e-3)  # forward is world +y
 

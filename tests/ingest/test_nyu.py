@@ -97,8 +97,12 @@ def test_orientation_units_crop_and_intrinsics(ingested: Store, source: dict[str
         assert fr["depth_m"][valid].min() > 0.99 and fr["depth_m"][valid].max() < 5.02
         assert fr["depth_m"][:, :100][valid[:, :100]].mean() + 2.0 < fr["depth_m"][:, -100:][valid[:, -100:]].mean()
         hole = (rows >= HOLE[0].start) & (rows < HOLE[0].stop) & (cols >= HOLE[1].start) & (cols < HOLE[1].stop)
-        deep_in_hole = ((want_row > HOLE[0].start + 2) & (want_row < HOLE[0].stop - 3)
-                        & (want_col > HOLE[1].start + 2) & (want_col < HOLE[1].stop - 3))
+        deep_in_hole = (
+            (want_row > HOLE[0].start + 2)
+            & (want_row < HOLE[0].stop - 3)
+            & (want_col > HOLE[1].start + 2)
+            & (want_col < HOLE[1].stop - 3)
+        )
         assert deep_in_hole.sum() > 1000 and not valid[deep_in_hole].any() and not valid[hole].any()
         assert (fr["depth"][~valid] == 0).all()
 
@@ -126,7 +130,7 @@ def test_instances_from_label_instance_pairs(ingested: Store, source: dict[str, 
             assert at.sum() == n
             pairs = set(zip(src_label[at].tolist(), src_inst[at].tolist(), strict=True))
             assert len(pairs) == 1
-            (label, _), = pairs
+            ((label, _),) = pairs
             assert DEMO_CLASSES[label - 1] == name
         poles = ids[labels == "pole"]
         assert len(set(poles.tolist())) == 2
@@ -147,8 +151,21 @@ def test_measured_widths(ingested: Store) -> None:
 
 
 def test_filled_depth_and_stretch(demo_mat: Path, source: dict[str, np.ndarray], tmp_path: Path) -> None:
-    r = runner.invoke(app, ["ingest", "nyu", str(tmp_path / "s.zarr"), str(demo_mat), "--depth", "filled",
-                            "--fit", "stretch", "--frames", "3:4"])
+    r = runner.invoke(
+        app,
+        [
+            "ingest",
+            "nyu",
+            str(tmp_path / "s.zarr"),
+            str(demo_mat),
+            "--depth",
+            "filled",
+            "--fit",
+            "stretch",
+            "--frames",
+            "3:4",
+        ],
+    )
     assert r.exit_code == 0, r.output
     store = open_store(tmp_path / "s.zarr")
     (shard,) = store.shards()

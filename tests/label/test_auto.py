@@ -17,8 +17,9 @@ def unflag(path: Path, shard_id: str = "rec") -> None:
     """Clear every thin flag and width, as an ingester that does not know them would write."""
     store = open_store(path, "a")
     obj = store.shard(shard_id).objects()
-    rewrite_labels(store, shard_id, objects=obj | {"thin": np.zeros_like(obj["thin"]),
-                                                   "width_m": np.zeros_like(obj["width_m"])})
+    rewrite_labels(
+        store, shard_id, objects=obj | {"thin": np.zeros_like(obj["thin"]), "width_m": np.zeros_like(obj["width_m"])}
+    )
 
 
 def test_sim_objects_keep_their_true_width(tmp_path: Path) -> None:
@@ -172,8 +173,14 @@ def test_blockwise_rewrite_over_several_zarr_shards(tmp_path: Path) -> None:
         frames = np.arange(block * 64, block * 64 + len(inst), dtype=np.uint16)
         return np.broadcast_to(frames[:, None, None] % 7 + 1, inst.shape).copy()
 
-    rows = {"frame": [65], "instance": [65 % 7 + 1], "pixels": [191], "width_m": [1.0], "thin": [True],
-            "label": ["wall"]}
+    rows = {
+        "frame": [65],
+        "instance": [65 % 7 + 1],
+        "pixels": [191],
+        "width_m": [1.0],
+        "thin": [True],
+        "label": ["wall"],
+    }
     rewrite_labels(store, "a", objects=lambda: rows, instances=relabel)
     assert seen == [(0, 64), (1, 6)]
     shard = open_store(tmp_path / "s.zarr").shard("a")
@@ -194,8 +201,12 @@ def test_killed_before_publish_leaves_old_labels(tmp_path: Path, monkeypatch: py
 
     monkeypatch.setattr(rewrite_module, "publish", killed)
     with pytest.raises(KeyboardInterrupt):
-        rewrite_labels(store, "rec", objects=obj | {"thin": np.zeros_like(obj["thin"])},
-                       instances=np.zeros((2, 270, 480), np.uint16))
+        rewrite_labels(
+            store,
+            "rec",
+            objects=obj | {"thin": np.zeros_like(obj["thin"])},
+            instances=np.zeros((2, 270, 480), np.uint16),
+        )
     assert tree_digest(tmp_path / "s.zarr" / "shards") == shards_before
     assert len(store.stale_staging()) == 1  # invisible to readers
     shard = open_store(tmp_path / "s.zarr").shard("rec")

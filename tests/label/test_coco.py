@@ -75,16 +75,32 @@ def test_export_then_import_gives_identical_masks(tmp_path: Path) -> None:
 
 
 def cvat_file(tmp_path: Path, masks: dict[str, list[Any]], size: tuple[int, int] = (270, 480)) -> Path:
-    images = [{"id": i + 1, "file_name": f"images/{name}", "height": size[0], "width": size[1]}
-              for i, name in enumerate(masks)]
+    images = [
+        {"id": i + 1, "file_name": f"images/{name}", "height": size[0], "width": size[1]}
+        for i, name in enumerate(masks)
+    ]
     anns: list[dict[str, Any]] = []
     for i, name in enumerate(masks):
         for seg in masks[name]:
-            anns.append({"id": len(anns) + 1, "image_id": i + 1, "category_id": 1, "segmentation": seg,
-                         "area": 0, "bbox": [0, 0, 0, 0], "iscrowd": 1 if isinstance(seg, dict) else 0,
-                         "attributes": {"occluded": False}})
-    doc = {"licenses": [], "info": {}, "categories": [{"id": 1, "name": "wire", "supercategory": ""}],
-           "images": images, "annotations": anns}
+            anns.append(
+                {
+                    "id": len(anns) + 1,
+                    "image_id": i + 1,
+                    "category_id": 1,
+                    "segmentation": seg,
+                    "area": 0,
+                    "bbox": [0, 0, 0, 0],
+                    "iscrowd": 1 if isinstance(seg, dict) else 0,
+                    "attributes": {"occluded": False},
+                }
+            )
+    doc = {
+        "licenses": [],
+        "info": {},
+        "categories": [{"id": 1, "name": "wire", "supercategory": ""}],
+        "images": images,
+        "annotations": anns,
+    }
     path = tmp_path / "instances_default.json"
     path.write_text(json.dumps(doc))
     return path
@@ -114,8 +130,9 @@ def test_cvat_iscrowd_rle_and_polygons_import(tmp_path: Path) -> None:
     assert shard.attrs["labeled"] is True
 
 
-@pytest.mark.parametrize("case", ["unknown image", "wrong size", "bad runs", "bad string", "negative",
-                                  "no image", "not json", "bad polygon"])
+@pytest.mark.parametrize(
+    "case", ["unknown image", "wrong size", "bad runs", "bad string", "negative", "no image", "not json", "bad polygon"]
+)
 def test_bad_imports_change_nothing(tmp_path: Path, case: str) -> None:
     s = tmp_path / "s.zarr"
     synthetic_store(s, "rec", n=2)

@@ -25,8 +25,9 @@ def transcription(inst: np.ndarray, thin_ids: set[int], w_const: float, nu_min: 
 
 @settings(max_examples=80, deadline=None)
 @given(
-    inst=hnp.arrays(np.uint16, st.tuples(st.integers(1, 3), st.integers(1, 24), st.integers(1, 24)),
-                    elements=st.integers(0, 6)),
+    inst=hnp.arrays(
+        np.uint16, st.tuples(st.integers(1, 3), st.integers(1, 24), st.integers(1, 24)), elements=st.integers(0, 6)
+    ),
     thin_sets=st.lists(st.sets(st.integers(0, 8)), min_size=3, max_size=3),
     w_const=st.floats(1.0, 10000.0),
     nu_min=st.floats(0.5, 50.0),

@@ -10,8 +10,9 @@ from depthkit.label import measure_width_m, measure_width_px
 FX = 252.9
 
 
-def draw_rod(h: int, w: int, diameter_m: float, depth_m: float, angle_rad: float = 0.0,
-             fx: float = FX) -> tuple[np.ndarray, np.ndarray]:
+def draw_rod(
+    h: int, w: int, diameter_m: float, depth_m: float, angle_rad: float = 0.0, fx: float = FX
+) -> tuple[np.ndarray, np.ndarray]:
     """A straight rod of the given diameter at the given depth in front of a wall at 8 m."""
     yy, xx = np.mgrid[:h, :w].astype(np.float64)
     width_px = diameter_m * fx / depth_m
@@ -22,8 +23,13 @@ def draw_rod(h: int, w: int, diameter_m: float, depth_m: float, angle_rad: float
 
 
 # rods at least 3 pixels wide: below that, whole-pixel rounding alone exceeds 15 %
-RODS = [(d, z, a) for d in (0.01, 0.025, 0.04, 0.1) for z in (0.5, 1.0, 2.0, 4.0) for a in (0.0, 0.4, 1.1)
-        if d * FX / z >= 3]
+RODS = [
+    (d, z, a)
+    for d in (0.01, 0.025, 0.04, 0.1)
+    for z in (0.5, 1.0, 2.0, 4.0)
+    for a in (0.0, 0.4, 1.1)
+    if d * FX / z >= 3
+]
 
 
 @pytest.mark.parametrize(("diameter_m", "depth_m", "angle_rad"), RODS)

@@ -101,6 +101,8 @@ def test_loss_is_a_batch_mean() -> None:
     valid = torch.ones_like(x, dtype=torch.bool)
     mu, logvar = torch.randn(2, 5), torch.randn(2, 5)
     both = sevae_loss(logits, x, valid, None, mu, logvar).total
-    each = [sevae_loss(logits[i : i + 1], x[i : i + 1], valid[i : i + 1], None, mu[i : i + 1], logvar[i : i + 1]).total
-            for i in range(2)]
+    each = [
+        sevae_loss(logits[i : i + 1], x[i : i + 1], valid[i : i + 1], None, mu[i : i + 1], logvar[i : i + 1]).total
+        for i in range(2)
+    ]
     assert both.item() == pytest.approx((each[0] + each[1]).item() / 2)

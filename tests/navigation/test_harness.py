@@ -64,14 +64,17 @@ def test_evaluate_writes_table_and_pictures(tmp_path) -> None:
     from depthkit.navigation.evaluate import Method, evaluate_nav
 
     cfg = NavConfig(distance_m=4.0, speed=1.5)
-    table = evaluate_nav([Method("oracle", "oracle")], ["sparse"], runs=1, config=cfg, seed=1, out=tmp_path,
-                         width=64, height=36)
+    table = evaluate_nav(
+        [Method("oracle", "oracle")], ["sparse"], runs=1, config=cfg, seed=1, out=tmp_path, width=64, height=36
+    )
     assert len(table) == 1 and table[0]["runs"] == 1
     assert table[0]["success_pct"] in (0.0, 100.0)
     assert (tmp_path / "table.md").read_text().startswith("| method | sparse |")
     assert len(list((tmp_path / "runs").glob("*.png"))) == 1
-    again = evaluate_nav([Method("oracle", "oracle")], ["sparse"], runs=1, config=cfg, seed=1, out=tmp_path / "b",
-                         width=64, height=36)
+    again = evaluate_nav(
+        [Method("oracle", "oracle")], ["sparse"], runs=1, config=cfg, seed=1, out=tmp_path / "b", width=64, height=36
+    )
     wall_clock = "decisions_per_s"
-    assert [{k: v for k, v in t.items() if k != wall_clock} for t in again] == \
-        [{k: v for k, v in t.items() if k != wall_clock} for t in table]  # same seed, same runs
+    assert [{k: v for k, v in t.items() if k != wall_clock} for t in again] == [
+        {k: v for k, v in t.items() if k != wall_clock} for t in table
+    ]  # same seed, same runs

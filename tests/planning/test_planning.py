@@ -27,7 +27,7 @@ def test_sigma_points_by_hand_and_moments_recovered() -> None:
     assert sp.points.shape == (13, 6)
     # n = 6, λ = 0: W^m_0 = 0, W^c_0 = 2, others 1/12; spread ±sqrt(6)·0.2 on the velocity axes
     assert sp.wm[0] == 0.0 and sp.wc[0] == pytest.approx(2.0) and sp.wm[1:] == pytest.approx(1 / 12)
-    np.testing.assert_allclose(sp.points[1, :3], mu[:3] + [np.sqrt(6) * 0.2, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(sp.points[1, :3], mu[:3] + np.array([np.sqrt(6) * 0.2, 0, 0]), atol=1e-12)
     np.testing.assert_allclose(sp.points[7, :3], mu[:3] - [np.sqrt(6) * 0.2, 0, 0], atol=1e-12)
     assert (sp.points[:, 3:] == mu[3:]).all()
     np.testing.assert_allclose(sp.mean(sp.points), mu, atol=1e-12)
@@ -61,7 +61,7 @@ def test_uac_score_and_selection_on_constructed_scores() -> None:
 
 def test_planner_avoids_the_blocked_side_and_turns_in_a_dead_end() -> None:
     cfg = PlannerConfig()
-    yaw, _ = cfg.library.angles()
+    _yaw, _ = cfg.library.angles()
 
     def blocked_ahead(states, seqs):  # collision certain for primitives within ±15° of straight ahead
         p = np.where(np.abs(seqs[:, 0, 3]) < np.radians(15), 0.9, 0.01)

@@ -26,8 +26,13 @@ runner = CliRunner()
 
 
 def _ingest(path: Path, **kw: Any) -> list[str]:
-    args: dict[str, Any] = {"preset": "dense", "worlds": 2, "frames_per_world": 5, "seed": 1,
-                            "world_overrides": SMALL} | kw
+    args: dict[str, Any] = {
+        "preset": "dense",
+        "worlds": 2,
+        "frames_per_world": 5,
+        "seed": 1,
+        "world_overrides": SMALL,
+    } | kw
     return ingest_sim(str(path), **args)
 
 
@@ -64,8 +69,9 @@ def test_one_shard_per_world_with_labels(ingested: Path) -> None:
         obj = sh.objects()
         for f in range(sh.n_frames):
             ids, counts = np.unique(data["instances"][f], return_counts=True)
-            table = {int(i): int(p) for i, p, fr in zip(obj["instance"], obj["pixels"], obj["frame"], strict=True)
-                     if fr == f}
+            table = {
+                int(i): int(p) for i, p, fr in zip(obj["instance"], obj["pixels"], obj["frame"], strict=True) if fr == f
+            }
             assert table == {int(i): int(c) for i, c in zip(ids, counts, strict=True) if i > 0}
         for inst, width, thin, label in zip(obj["instance"], obj["width_m"], obj["thin"], obj["label"], strict=True):
             o = world.object(int(inst))
@@ -163,8 +169,14 @@ def test_no_opengl_names_the_system_package(tmp_path: Path, env: dict[str, str],
     child_env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"} | env | {"DEPTHKIT_QUIET": "1"}
     if args and _osmesa_present():
         pytest.skip("OSMesa is installed here")
-    r = subprocess.run([sys.executable, "-m", "cli.main", "ingest", "sim", str(store), "--frames-per-world", "1",
-                        *args], cwd=ROOT, env=child_env, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "cli.main", "ingest", "sim", str(store), "--frames-per-world", "1", *args],
+        cwd=ROOT,
+        env=child_env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2, r.stderr
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "apt-get install" in lines[0] and package in lines[0]

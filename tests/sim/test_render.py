@@ -81,12 +81,17 @@ def test_thin_rod_width_and_no_holes(renderer: Renderer, distance: float, roll_d
 
 def test_far_plane_clips_to_max_range(renderer: Renderer) -> None:
     wall = HalfSpace((-1.0, 0.0, 0.0), -12.0)  # solid beyond x = 12 m
-    world = World("far", WorldConfig(), (WorldObject(1, "wall", 100.0, False, (wall,)),),
-                  ((0.0, -5.0, -5.0), (12.0, 5.0, 5.0)))
+    world = World(
+        "far", WorldConfig(), (WorldObject(1, "wall", 100.0, False, (wall,)),), ((0.0, -5.0, -5.0), (12.0, 5.0, 5.0))
+    )
     depth, ids = renderer.render(world, camera_matrix(np.zeros(3), 0.0))
     assert np.all(ids == 0) and np.all(depth == np.float32(MAX_DEPTH))
-    near = World("near", WorldConfig(), (WorldObject(1, "wall", 100.0, False, (HalfSpace((-1.0, 0.0, 0.0), -6.0),)),),
-                 ((0.0, -5.0, -5.0), (6.0, 5.0, 5.0)))
+    near = World(
+        "near",
+        WorldConfig(),
+        (WorldObject(1, "wall", 100.0, False, (HalfSpace((-1.0, 0.0, 0.0), -6.0),)),),
+        ((0.0, -5.0, -5.0), (6.0, 5.0, 5.0)),
+    )
     depth, ids = renderer.render(near, camera_matrix(np.zeros(3), 0.0))
     assert np.all(ids == 1) and np.allclose(depth, 6.0, atol=2e-3)
 
@@ -105,8 +110,12 @@ def test_objects_in_the_image_corners_near_the_far_plane_are_drawn(renderer: Ren
     y = (v - INTR.cy) / INTR.fy * z
     p = np.array([z, -x, -y])  # optical (x right, y down, z fwd) -> world for yaw 0 at the origin
     rod = Cylinder((float(p[0]), float(p[1]), float(p[2]) - 1.0), (float(p[0]), float(p[1]), float(p[2]) + 1.0), 0.3)
-    world = World("corner", WorldConfig(), (WorldObject(1, "cylinder", 0.6, False, (rod,)),),
-                  ((0.0, -10.0, -10.0), (12.0, 10.0, 10.0)))
+    world = World(
+        "corner",
+        WorldConfig(),
+        (WorldObject(1, "cylinder", 0.6, False, (rod,)),),
+        ((0.0, -10.0, -10.0), (12.0, 10.0, 10.0)),
+    )
     assert np.linalg.norm(p) > MAX_DEPTH
     pose = camera_matrix(np.zeros(3), 0.0)
     depth, ids = renderer.render(world, pose)

@@ -27,8 +27,15 @@ def write_shard(store, shard_id: str, n: int, rng: np.random.Generator, color: b
     depth[:, :3, :] = 0.0  # invalid rows
     inst = rng.integers(0, 4, (n, h, w)).astype(np.uint16)
     rgb = rng.integers(0, 256, (n, h, w, 3)).astype(np.uint8)
-    with ShardWriter(store, shard_id, source=Source("sim", f"test://{shard_id}", SHA), sequence=shard_id,
-                     intrinsics=INTR, with_color=color, **kw) as writer:
+    with ShardWriter(
+        store,
+        shard_id,
+        source=Source("sim", f"test://{shard_id}", SHA),
+        sequence=shard_id,
+        intrinsics=INTR,
+        with_color=color,
+        **kw,
+    ) as writer:
         for i in range(n):
             writer.append(depth[i], timestamp_ns=1000 + i, instances=inst[i], color=rgb[i] if color else None)
             writer.add_object(i, 1, pixels=int((inst[i] == 1).sum()), width_m=0.02, thin=True, label="rod")
@@ -120,8 +127,10 @@ def test_duplicate_and_replace(tmp_path: Path, rng) -> None:
 def test_error_inside_writer_leaves_nothing(tmp_path: Path, rng) -> None:
     store = create_store(tmp_path / "s.zarr", height=8, width=8)
     before = tree_digest(tmp_path / "s.zarr")
-    with pytest.raises(RuntimeError), ShardWriter(store, "x", source=Source("sim", "x", SHA), sequence="x",
-                                                   intrinsics=INTR) as w:
+    with (
+        pytest.raises(RuntimeError),
+        ShardWriter(store, "x", source=Source("sim", "x", SHA), sequence="x", intrinsics=INTR) as w,
+    ):
         for i in range(70):
             w.append(np.ones((8, 8), np.float32), timestamp_ns=i)
         raise RuntimeError("source broke")

@@ -19,8 +19,22 @@ def _app() -> typer.Typer:
 def test_train_sevae_command(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
     runner = CliRunner()
     out = tmp_path / "run"
-    args = ["train", "sevae", str(tiny_store), "--out", str(out), "--epochs", "1", "--batch", "8", "--workers", "0",
-            "--vanilla", "--size", "135x240"]
+    args = [
+        "train",
+        "sevae",
+        str(tiny_store),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--batch",
+        "8",
+        "--workers",
+        "0",
+        "--vanilla",
+        "--size",
+        "135x240",
+    ]
     res = runner.invoke(_app(), args)
     assert res.exit_code == 0, res.output
     assert "epoch 1/1" in res.output and "checkpoint:" in res.output
@@ -28,8 +42,10 @@ def test_train_sevae_command(tiny_store: Path, trained: TrainResult, tmp_path: P
     assert state["epoch"] == 1 and state["config"]["vanilla"] is True
     again = runner.invoke(_app(), args)
     assert again.exit_code == 2 and "--resume" in again.output
-    mismatch = runner.invoke(_app(), ["train", "sevae", str(tiny_store), "--out", str(trained.run), "--epochs", "3",
-                                      "--beta", "2", "--resume"])
+    mismatch = runner.invoke(
+        _app(),
+        ["train", "sevae", str(tiny_store), "--out", str(trained.run), "--epochs", "3", "--beta", "2", "--resume"],
+    )
     assert mismatch.exit_code == 2 and "beta" in mismatch.output
 
 
@@ -45,8 +61,9 @@ def test_resume_takes_the_runs_own_options(tiny_store: Path, trained: TrainResul
 def test_eval_encode_and_export_commands(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
     runner = CliRunner()
     ev = tmp_path / "ev"
-    res = runner.invoke(_app(), ["eval", "recon", str(tiny_store), "--checkpoint", str(trained.checkpoint), "--fft",
-                                 "--out", str(ev)])
+    res = runner.invoke(
+        _app(), ["eval", "recon", str(tiny_store), "--checkpoint", str(trained.checkpoint), "--fft", "--out", str(ev)]
+    )
     assert res.exit_code == 0, res.output
     assert "Semantic pixels" in res.output and (ev / "recon.csv").is_file() and (ev / "recon.png").is_file()
     bad = runner.invoke(_app(), ["eval", "recon", str(tiny_store), "--side", "test", "--fft"])

@@ -44,10 +44,17 @@ def test_fft_only_table_matches_a_direct_computation(tiny_store: Path, tmp_path:
 
 def test_train_then_compare_vanilla_and_sevae(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:
     se = trained
-    va = train_sevae(SeVAEConfig(store=str(tiny_store), out=str(tmp_path / "va"), epochs=1, batch=8, workers=0,
-                                 vanilla=True))
-    res = evaluate_recon(tiny_store, split="default", side="val", checkpoints=[va.checkpoint, se.checkpoint],
-                         fft=True, out=tmp_path / "ev")
+    va = train_sevae(
+        SeVAEConfig(store=str(tiny_store), out=str(tmp_path / "va"), epochs=1, batch=8, workers=0, vanilla=True)
+    )
+    res = evaluate_recon(
+        tiny_store,
+        split="default",
+        side="val",
+        checkpoints=[va.checkpoint, se.checkpoint],
+        fft=True,
+        out=tmp_path / "ev",
+    )
     assert res.methods == [FFT, "vanilla-VAE (va)", "seVAE (se)"]
     assert {r.group for r in res.rows} == {"simulated", "real"}
     assert all(r.pixels > 0 and r.mse >= 0 for r in res.rows)

@@ -40,12 +40,12 @@ def test_roc_auc_and_step_metrics_by_hand() -> None:
     assert m["f1"][0] == pytest.approx(2 / 3)
 
 
-def test_cpn_on_latents_trains_stores_latents_and_resumes(episode_store: Path, trained: TrainResult,
-                                                          tmp_path: Path) -> None:
+def test_cpn_on_latents_trains_stores_latents_and_resumes(
+    episode_store: Path, trained: TrainResult, tmp_path: Path
+) -> None:
     store_path = tmp_path / "ep.zarr"
     shutil.copytree(episode_store, store_path)
-    base = {"store": str(store_path), "datapoints": "default", "vae": str(trained.checkpoint), "batch": 16,
-            "lr": 1e-3}
+    base = {"store": str(store_path), "datapoints": "default", "vae": str(trained.checkpoint), "batch": 16, "lr": 1e-3}
     straight = train_cpn(CPNTrainConfig(out=str(tmp_path / "a"), epochs=2, **base))  # type: ignore[arg-type]
     for name in ("config.json", "metrics.csv", "loss.png", "last.pt", "best.pt"):
         assert (straight / name).is_file(), name
@@ -66,8 +66,18 @@ def test_cpn_on_latents_trains_stores_latents_and_resumes(episode_store: Path, t
 
 
 def test_end_to_end_baseline_trains_on_images(episode_store: Path, tmp_path: Path) -> None:
-    run = train_cpn(CPNTrainConfig(store=str(episode_store), datapoints="default", vae=None, out=str(tmp_path / "e"),
-                                   epochs=1, batch=16, end_to_end=True, size="135x240"))
+    run = train_cpn(
+        CPNTrainConfig(
+            store=str(episode_store),
+            datapoints="default",
+            vae=None,
+            out=str(tmp_path / "e"),
+            epochs=1,
+            batch=16,
+            end_to_end=True,
+            size="135x240",
+        )
+    )
     model, state = load_cpn(run / "last.pt")
     assert state["end_to_end"] and state["input_size"] == [135, 240]
     assert model(torch.zeros(2, 1, 135, 240), torch.zeros(2, 6), torch.zeros(2, 15, 4)).shape == (2, 15)

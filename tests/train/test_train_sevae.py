@@ -60,8 +60,9 @@ def test_resume_continues_bit_for_bit(tiny_store: Path, trained: TrainResult, tm
     assert len(list(csv.DictReader((tmp_path / "b" / "metrics.csv").read_text().splitlines()))) == 2
 
 
-def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tiny_store: Path, trained: TrainResult,
-                                                           tmp_path: Path) -> None:
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
+    tiny_store: Path, trained: TrainResult, tmp_path: Path
+) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained.run, run)
     last = run / "last.pt"
@@ -74,8 +75,9 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tiny_store: Path, tra
     assert issubclass(TrainingError, InputError)
 
 
-def test_existing_run_needs_resume_and_a_matching_config(tiny_store: Path, trained: TrainResult,
-                                                         tmp_path: Path) -> None:
+def test_existing_run_needs_resume_and_a_matching_config(
+    tiny_store: Path, trained: TrainResult, tmp_path: Path
+) -> None:
     with pytest.raises(InputError, match="--resume"):
         train_sevae(tiny_config(tiny_store, trained.run))
     with pytest.raises(InputError, match="beta"):

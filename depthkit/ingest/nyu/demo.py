@@ -74,8 +74,10 @@ def _frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.n
 
 
 def _matlab_header() -> bytes:
-    text = (f"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: {time.strftime('%a %b %d %H:%M:%S %Y')} "
-            "HDF5 schema 1.00 .").encode("ascii")
+    text = (
+        f"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: {time.strftime('%a %b %d %H:%M:%S %Y')} "
+        "HDF5 schema 1.00 ."
+    ).encode("ascii")
     header = text.ljust(116, b" ") + b"\x00" * 8 + b"\x00\x02" + b"IM"
     return header.ljust(512, b"\x00")
 
@@ -106,8 +108,9 @@ def write_demo_mat(
     if n_frames < 1:
         raise ValueError("n_frames must be at least 1")
     if scenes is None:
-        scenes = [_DEFAULT_SCENES[(i // 3) % len(_DEFAULT_SCENES)] + ("" if i < 9 else f"_{i // 9}")
-                  for i in range(n_frames)]
+        scenes = [
+            _DEFAULT_SCENES[(i // 3) % len(_DEFAULT_SCENES)] + ("" if i < 9 else f"_{i // 9}") for i in range(n_frames)
+        ]
     if len(scenes) != n_frames:
         raise ValueError(f"{len(scenes)} scene names for {n_frames} frames")
     out = Path(path)
@@ -119,13 +122,12 @@ def write_demo_mat(
         n = n_frames
         planes = {
             "depths": f.create_dataset("depths", (n, WIDTH, HEIGHT), np.float32, chunks=(1, WIDTH, HEIGHT), **opts),
-            "rawDepths": f.create_dataset("rawDepths", (n, WIDTH, HEIGHT), np.float32, chunks=(1, WIDTH, HEIGHT),
-                                          **opts),
-            "images": f.create_dataset("images", (n, 3, WIDTH, HEIGHT), np.uint8, chunks=(1, 3, WIDTH, HEIGHT),
-                                       **opts),
+            "rawDepths": f.create_dataset(
+                "rawDepths", (n, WIDTH, HEIGHT), np.float32, chunks=(1, WIDTH, HEIGHT), **opts
+            ),
+            "images": f.create_dataset("images", (n, 3, WIDTH, HEIGHT), np.uint8, chunks=(1, 3, WIDTH, HEIGHT), **opts),
             "labels": f.create_dataset("labels", (n, WIDTH, HEIGHT), np.uint16, chunks=(1, WIDTH, HEIGHT), **opts),
-            "instances": f.create_dataset("instances", (n, WIDTH, HEIGHT), np.uint8, chunks=(1, WIDTH, HEIGHT),
-                                          **opts),
+            "instances": f.create_dataset("instances", (n, WIDTH, HEIGHT), np.uint8, chunks=(1, WIDTH, HEIGHT), **opts),
         }
         for i in range(n):
             filled, raw, rgb, labels, inst = _frame(i)
@@ -135,10 +137,14 @@ def write_demo_mat(
             planes["labels"][i] = labels.T
             planes["instances"][i] = inst.T
         for name, ds in planes.items():
-            ds.attrs["MATLAB_class"] = np.bytes_("uint8" if name in ("images", "instances") else
-                                                 "uint16" if name == "labels" else "single")
-        for key, strings in (("names", DEMO_CLASSES), ("scenes", scenes),
-                             ("sceneTypes", [s.rsplit("_", 1)[0] for s in scenes])):
+            ds.attrs["MATLAB_class"] = np.bytes_(
+                "uint8" if name in ("images", "instances") else "uint16" if name == "labels" else "single"
+            )
+        for key, strings in (
+            ("names", DEMO_CLASSES),
+            ("scenes", scenes),
+            ("sceneTypes", [s.rsplit("_", 1)[0] for s in scenes]),
+        ):
             ds = f.create_dataset(key, data=_char_refs(f, key, strings))
             ds.attrs["MATLAB_class"] = np.bytes_("cell")
     with open(out, "r+b") as fh:

@@ -188,8 +188,14 @@ def ingest_nyu(
                         extra["splits_sha256"] = splits_sha
                     progress.update(task, description=f"nyu {scene}")
                     writer = ShardWriter(
-                        st, sid, source=Source("nyu", str(mat_path.resolve()), sha), sequence=scene,
-                        intrinsics=intrinsics, with_color=True, replace=replace, extra=extra,
+                        st,
+                        sid,
+                        source=Source("nyu", str(mat_path.resolve()), sha),
+                        sequence=scene,
+                        intrinsics=intrinsics,
+                        with_color=True,
+                        replace=replace,
+                        extra=extra,
                         geometry={"source_size": list(src_hw), "fit": fit, "resample": "mindepth"},
                     )
                     with writer:
@@ -199,8 +205,9 @@ def ingest_nyu(
                                 f = prepare_frame(raw, src.class_names, out_hw, depth=depth, fit=fit)
                             except DepthkitError as exc:
                                 raise IngestError(f"{mat_path}: frame {i}: {exc}") from None
-                            j = writer.append(f.depth_m, timestamp_ns=i, valid=f.valid, instances=f.instances,
-                                              color=f.color)
+                            j = writer.append(
+                                f.depth_m, timestamp_ns=i, valid=f.valid, instances=f.instances, color=f.color
+                            )
                             for inst, pixels, width, label in f.objects:
                                 writer.add_object(j, inst, pixels=pixels, width_m=width, thin=False, label=label)
                             result.frames += 1

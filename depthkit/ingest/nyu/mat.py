@@ -113,8 +113,9 @@ class LabeledFile:
         _require_file(self.path)
         if not h5py.is_hdf5(self.path):
             if _head(self.path).startswith(_MAT5_MAGIC):
-                raise IngestError(f"{self.path}: is a MATLAB v5 .mat file; the NYU labeled file must be "
-                                  "MATLAB v7.3 (HDF5)")
+                raise IngestError(
+                    f"{self.path}: is a MATLAB v5 .mat file; the NYU labeled file must be MATLAB v7.3 (HDF5)"
+                )
             raise IngestError(f"{self.path}: not an HDF5 file (expected the MATLAB v7.3 nyu_depth_v2_labeled.mat)")
         try:
             self._f = h5py.File(self.path, "r")
@@ -147,8 +148,9 @@ class LabeledFile:
         for k, shape in expect.items():
             if arrays[k].shape != shape or n < 1:
                 shown = shape if n >= 1 else ("N", *shape[1:])
-                raise IngestError(f"{p}: '{k}' has shape {arrays[k].shape}, expected {shown} "
-                                  "(h5py order of MATLAB 480x640 frames)")
+                raise IngestError(
+                    f"{p}: '{k}' has shape {arrays[k].shape}, expected {shown} (h5py order of MATLAB 480x640 frames)"
+                )
         kinds = {"depths": "f", "rawDepths": "f", "images": "u", "labels": "ui", "instances": "ui"}
         for k, allowed in kinds.items():
             if arrays[k].dtype.kind not in allowed:
@@ -170,8 +172,10 @@ class LabeledFile:
             labels = np.asarray(ds["labels"][i]).T
             top = int(labels.max())
             if top > len(self.class_names):
-                raise IngestError(f"{self.path}: frame {i} has class index {top} in 'labels' but 'names' has "
-                                  f"{len(self.class_names)} entries")
+                raise IngestError(
+                    f"{self.path}: frame {i} has class index {top} in 'labels' but 'names' has "
+                    f"{len(self.class_names)} entries"
+                )
             return RawFrame(
                 depth_filled=np.asarray(ds["depths"][i], dtype=np.float32).T,
                 depth_raw=np.asarray(ds["rawDepths"][i], dtype=np.float32).T,
@@ -239,6 +243,7 @@ def parse_frames(spec: str | None, n_frames: int, path: str | Path) -> tuple[int
     except ValueError:
         raise IngestError(f"{path}: frame range {spec!r} must look like START:STOP (e.g. 0:100)") from None
     if not 0 <= start < stop <= n_frames:
-        raise IngestError(f"{path}: frame range {spec!r} is outside 0:{n_frames} or empty "
-                          f"(the file has {n_frames} frames)")
+        raise IngestError(
+            f"{path}: frame range {spec!r} is outside 0:{n_frames} or empty (the file has {n_frames} frames)"
+        )
     return start, stop

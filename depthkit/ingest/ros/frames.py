@@ -21,6 +21,7 @@ from depthkit.store import Store
 
 __all__ = ["Frame", "FramePass", "decode_color", "decode_depth"]
 
+
 def decode_depth(
     raw: bytes | memoryview, msgtype: str, serialization: Any
 ) -> tuple[int, np.ndarray, str, float | None]:

@@ -21,6 +21,7 @@ from depthkit.ingest.ros.topics import Streams
 
 __all__ = ["Plan", "Static", "plan_frames", "read_static", "select_frames", "stamp_or_log_time"]
 
+
 @dataclass
 class Static:
     intrinsics: Intrinsics | None

@@ -190,6 +190,12 @@ def write_demo_recording(path: Path, n_frames: int = 30) -> Path:
         color.append(rgb)
     fx = w / (2 * np.tan(np.radians(87) / 2))
     return write_recording(
-        path, depth, layout="realsense", storage="ros1", color=color, color_offset_ns=2_000_000,
-        intrinsics=(fx, fx, (w - 1) / 2, (h - 1) / 2), fps=30.0,
+        path,
+        depth,
+        layout="realsense",
+        storage="ros1",
+        color=color,
+        color_offset_ns=2_000_000,
+        intrinsics=(fx, fx, (w - 1) / 2, (h - 1) / 2),
+        fps=30.0,
     )

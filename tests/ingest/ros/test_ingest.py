@@ -126,7 +126,12 @@ def test_depth_units_option_and_flag(tmp_path: Path, storage: str) -> None:
     half = [r // 2 for r in raw]
     name = "rs.bag" if storage == "ros1" else "rs"
     rec = write_recording(
-        tmp_path / name, half, layout="realsense", storage=storage, depth_units_m=0.002, intrinsics=K  # type: ignore[arg-type]
+        tmp_path / name,
+        half,
+        layout="realsense",
+        storage=storage,
+        depth_units_m=0.002,
+        intrinsics=K,  # type: ignore[arg-type]
     )
     store = small_store(tmp_path / "s.zarr")
     result = ingest_recording(store, rec)
@@ -144,8 +149,13 @@ def test_colour_paired_by_nearest_stamp(tmp_path: Path, transport: str, encoding
     raw = as_units(depth_metres(4), 0.001)
     rgb = colours(4)
     rec = write_recording(
-        tmp_path / "c.bag", raw, intrinsics=K, color=rgb, color_offset_ns=PERIOD // 3,
-        color_transport=transport, color_encoding=encoding,  # type: ignore[arg-type]
+        tmp_path / "c.bag",
+        raw,
+        intrinsics=K,
+        color=rgb,
+        color_offset_ns=PERIOD // 3,
+        color_transport=transport,
+        color_encoding=encoding,  # type: ignore[arg-type]
     )
     store = small_store(tmp_path / "s.zarr")
     result = ingest_recording(store, rec)

@@ -1,0 +1,111 @@
+"""The paper's Table II on depthkit data: closed-loop success, seVAE + CPN vs end-to-end.
+
+Collects collision episodes in dense worlds, trains the CPN on the frozen seVAE's latents
+and the end-to-end baseline (ResNet-8 on depth) on the same datapoints, prints the CPN's
+validation metrics per horizon step beside a constant (base-rate) predictor, then flies
+`--runs` courses per preset per method. A long job at a CPU budget: run it in the background.
+
+Usage: python bench/table2.py --vae bench/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from depthkit.episodes.build import build_datapoints, episode_stats
+from depthkit.episodes.collect import CollectConfig, collect_episodes
+from depthkit.navigation.evaluate import Method, evaluate_nav
+from depthkit.navigation.run import NavConfig
+from depthkit.store import create_store
+from depthkit.train.cpn import CPNTrainConfig, train_cpn
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--vae", required=True, help="seVAE checkpoint (e.g. from bench/table1.py)")
+    ap.add_argument("--out", default="bench/out/table2")
+    ap.add_argument("--episodes", type=int, default=300)
+    ap.add_argument("--cpn-epochs", type=int, default=40)
+    ap.add_argument("--e2e-epochs", type=int, default=8)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--distance", type=float, default=150.0)
+    ap.add_argument("--speed", type=float, default=1.5)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    store = create_store(out / "episodes.zarr", exist_ok=True)
+    collect_episodes(
+        store, CollectConfig(preset="dense", episodes=args.episodes, episodes_per_world=20, timeout_s=30.0)
+    )
+    dp = build_datapoints(store, flip=True)
+    stats = episode_stats(store)
+    print(f"episodes: {json.dumps(stats)}")
+    print(
+        f"collected and built in {time.perf_counter() - t0:.0f} s; {len(dp)} datapoints, "
+        f"positive ratio {dp.positive_ratio:.3f}"
+    )
+    common = {"store": str(out / "episodes.zarr"), "datapoints": "default", "batch": 64}
+    t = time.perf_counter()
+    cpn_dir = out / "cpn"
+    train_cpn(
+        CPNTrainConfig(
+            vae=args.vae,
+            out=str(cpn_dir),
+            epochs=args.cpn_epochs,
+            lr=5e-4,
+            resume=(cpn_dir / "last.pt").exists(),
+            **common,
+        ),
+        say=print,
+    )  # type: ignore[arg-type]
+    print(f"CPN trained in {time.perf_counter() - t:.0f} s")
+    per = json.loads((cpn_dir / "val_steps.json").read_text())
+    metrics = [line.split(",") for line in (cpn_dir / "metrics.csv").read_text().splitlines()]
+    head, last = metrics[0], metrics[-1]
+    row = dict(zip(head, last, strict=True))
+    print(
+        f"CPN validation BCE {float(row['val_bce']):.4f} vs constant base-rate predictor "
+        f"{float(row['base_rate_bce']):.4f}"
+    )
+    print("per horizon step ROC-AUC: " + " ".join(f"{a:.3f}" for a in per["auc"]))
+    print(f"min ROC-AUC over steps {np.nanmin(per['auc']):.3f}")
+    t = time.perf_counter()
+    e2e_dir = out / "e2e"
+    train_cpn(
+        CPNTrainConfig(
+            vae=None,
+            out=str(e2e_dir),
+            epochs=args.e2e_epochs,
+            lr=5e-4,
+            end_to_end=True,
+            size="135x240",
+            resume=(e2e_dir / "last.pt").exists(),
+            **common,
+        ),
+        say=print,
+    )  # type: ignore[arg-type]
+    print(f"end-to-end trained in {time.perf_counter() - t:.0f} s")
+    t = time.perf_counter()
+    methods = [Method("seVAE-CPN", str(cpn_dir / "best.pt"), args.vae), Method("end-to-end", str(e2e_dir / "best.pt"))]
+    evaluate_nav(
+        methods,
+        ["sparse", "medium", "dense"],
+        runs=args.runs,
+        config=NavConfig(distance_m=args.distance, speed=args.speed),
+        out=out / "nav",
+        workers=args.workers,
+    )
+    print(f"flown in {time.perf_counter() - t:.0f} s")
+    print((out / "nav" / "table.md").read_text())
+    print("paper (20 runs each): seVAE-CPN 95/80/60 %, end-to-end 95/75/45 % (sparse/medium/dense)")
+    print(f"total {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
