@@ -102,7 +102,10 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             self._cache.move_to_end(key)
             return hit
         shard = self._open().shard(self.shard_ids[shard_index])
-        arrays = shard.read_block(["depth", "valid", "instances"], block)
+        # the format guarantees depth == 0 exactly where a pixel is invalid, so the valid
+        # mask comes from depth instead of being decoded a second time
+        arrays = shard.read_block(["depth", "instances"], block)
+        arrays["valid"] = arrays["depth"] > 0
         obj = shard.objects()
         start = block * FRAMES_PER_SHARD
         is_thin = obj["thin"].astype(bool)
@@ -120,17 +123,22 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
     def gather(self, indices: list[int] | np.ndarray) -> dict[str, torch.Tensor]:
         """A whole batch at once: each block decoded once, weights and normalisation vectorised."""
         refs = self.refs[np.asarray(indices, dtype=np.int64)]
+        keys = refs[:, 0] * 1_000_000 + refs[:, 1] // FRAMES_PER_SHARD
+        if (keys == keys[0]).all():  # the usual case with the shard-aware sampler: one block, no loop
+            entry = self._block(int(refs[0, 0]), int(refs[0, 1]) // FRAMES_PER_SHARD)
+            js = refs[:, 1] % FRAMES_PER_SHARD
+            units, valid, inst = entry["depth"][js], entry["valid"][js], entry["instances"][js]
+            thin = [entry["thin"][j] for j in js]
+        else:
+            parts = []
+            for shard_index, frame in refs:
+                entry = self._block(int(shard_index), int(frame) // FRAMES_PER_SHARD)
+                parts.append((entry, int(frame) % FRAMES_PER_SHARD))
+            units = np.stack([e["depth"][j] for e, j in parts])
+            valid = np.stack([e["valid"][j] for e, j in parts])
+            inst = np.stack([e["instances"][j] for e, j in parts])
+            thin = [e["thin"][j] for e, j in parts]
         n = len(refs)
-        h, w = self.meta.height, self.meta.width
-        units = np.empty((n, h, w), np.uint16)
-        valid = np.empty((n, h, w), bool)
-        inst = np.empty((n, h, w), np.uint16)
-        thin: list[np.ndarray] = []
-        for k, (shard_index, frame) in enumerate(refs):
-            entry = self._block(int(shard_index), int(frame) // FRAMES_PER_SHARD)
-            j = int(frame) % FRAMES_PER_SHARD
-            units[k], valid[k], inst[k] = entry["depth"][j], entry["valid"][j], entry["instances"][j]
-            thin.append(entry["thin"][j])
         cfg = self.weights
         weight = thin_weights(inst, thin, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
         batch = {

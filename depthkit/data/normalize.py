@@ -19,6 +19,6 @@ def normalize_depth(depth_units: np.ndarray, valid: np.ndarray, depth_unit_m: fl
     """uint16 store depth (any leading shape) -> float32 in [0, 1], invalid = INVALID_VALUE."""
     scale = np.float32(depth_unit_m / max_depth_m)
     out = np.multiply(depth_units, scale, dtype=np.float32)
-    np.clip(out, 0.0, 1.0, out=out)
-    out[~valid] = INVALID_VALUE
+    np.minimum(out, np.float32(1.0), out=out)  # uint16 input is never negative
+    np.copyto(out, np.float32(INVALID_VALUE), where=~valid)
     return out

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import google_crc32c
+import numcodecs
 import numcodecs.blosc
 import numcodecs.zstd
 import numpy as np
@@ -75,21 +76,20 @@ def read_block(arr: zarr.Array, shard_index: int) -> np.ndarray:
     buf = sync(arr.store.get(_shard_key(arr, shard_index), prototype=default_buffer_prototype()))
     frame_shape = tuple(arr.shape[1:])
     dtype = np.dtype(arr.dtype.to_native_dtype() if hasattr(arr.dtype, "to_native_dtype") else arr.dtype)
-    out = np.zeros((stop - start, *frame_shape), dtype=dtype)
     if buf is None:  # shard never written: all fill value
-        return out + np.asarray(arr.fill_value, dtype=dtype)
-    raw = buf.as_numpy_array().tobytes() if hasattr(buf, "as_numpy_array") else bytes(buf.to_bytes())
-    index = np.frombuffer(raw, dtype="<u8", count=2 * per, offset=len(raw) - 16 * per - 4).reshape(per, 2)
-    fill = arr.fill_value
-    zstd = type(_inner_codec(arr)).__name__ == "ZstdCodec"
+        return np.full((stop - start, *frame_shape), arr.fill_value, dtype=dtype)
+    out = np.empty((stop - start, *frame_shape), dtype=dtype)
+    raw = np.asarray(buf.as_numpy_array()).view(np.uint8).reshape(-1)  # no copy: frames decode from views
+    index = np.frombuffer(raw.data, dtype="<u8", count=2 * per, offset=len(raw) - 16 * per - 4).reshape(per, 2)
+    zstd = numcodecs.Zstd() if type(_inner_codec(arr)).__name__ == "ZstdCodec" else None
     for j in range(stop - start):
         offset, nbytes = index[j]
         if offset == _EMPTY:
-            out[j] = fill
+            out[j] = arr.fill_value
             continue
         encoded = raw[int(offset) : int(offset + nbytes)]
-        if zstd:
-            out[j] = np.frombuffer(numcodecs.zstd.decompress(encoded), dtype=dtype).reshape(frame_shape)
+        if zstd is not None:
+            zstd.decode(encoded, out=out[j])
         else:
             numcodecs.blosc.decompress(encoded, out[j])
     return out
