@@ -106,14 +106,14 @@ def register(app: typer.Typer) -> None:
     @app.command("export-model")
     @user_errors
     def export_model(
-        checkpoint: Annotated[Path, typer.Argument(help="seVAE checkpoint")],
-        out: Annotated[Path, typer.Argument(help="ONNX file to write (encoder: depth -> mu)")],
+        checkpoint: Annotated[Path, typer.Argument(help="seVAE or CPN checkpoint")],
+        out: Annotated[Path, typer.Argument(help="ONNX file to write (encoder: depth -> mu; CPN: -> probabilities)")],
         torchscript: Annotated[bool, typer.Option("--torchscript", help="Also write OUT.pt (TorchScript)")] = False,
     ) -> None:
-        """Export the encoder to ONNX and check it against PyTorch on random input."""
-        from depthkit.models.export import export_encoder
+        """Export the seVAE encoder or the CPN to ONNX and check it against PyTorch on random input."""
+        from depthkit.models.export import export_model as export
 
-        report = export_encoder(checkpoint, out, torchscript=torchscript)
+        report = export(checkpoint, out, torchscript=torchscript)
         say(f"wrote {report.onnx} (max |onnx - torch| = {report.max_abs_diff:.2e})")
         if report.torchscript is not None:
             say(f"wrote {report.torchscript}")

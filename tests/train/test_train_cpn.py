@@ -86,3 +86,32 @@ def test_end_to_end_baseline_trains_on_images(episode_store: Path, tmp_path: Pat
 def test_cli_needs_vae_or_end_to_end(episode_store: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["train", "cpn", str(episode_store), "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "--vae" in r.output
+
+
+def test_export_model_writes_the_cpn_as_onnx(episode_store: Path, trained: TrainResult, tmp_path: Path) -> None:
+    from depthkit.models.export import run_onnx
+
+    store_path = tmp_path / "ep.zarr"
+    shutil.copytree(episode_store, store_path)
+    run = train_cpn(
+        CPNTrainConfig(
+            store=str(store_path),
+            datapoints="default",
+            vae=str(trained.checkpoint),
+            out=str(tmp_path / "c"),
+            epochs=1,
+            batch=16,
+        )
+    )
+    r = CliRunner().invoke(app, ["export-model", str(run / "last.pt"), str(tmp_path / "cpn.onnx")])
+    assert r.exit_code == 0, r.output
+    model, _ = load_cpn(run / "last.pt")
+    x = {
+        "latent": np.random.default_rng(0).normal(size=(2, 128)).astype(np.float32),
+        "state": np.zeros((2, 6), np.float32),
+        "actions": np.ones((2, 7, 4), np.float32),
+    }
+    got = run_onnx(tmp_path / "cpn.onnx", x)
+    with torch.no_grad():
+        ref = torch.sigmoid(model(*(torch.from_numpy(v) for v in x.values()))).numpy()
+    np.testing.assert_allclose(got, ref, atol=1e-5)
