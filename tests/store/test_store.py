@@ -58,6 +58,7 @@ def test_round_trip_every_array_and_attribute(tmp_path: Path, rng) -> None:
     np.testing.assert_array_equal(got["depth"], expect_u16)
     np.testing.assert_array_equal(got["valid"], expect_valid)
     assert not got["valid"][:, :3].any() and (got["depth"][:, :3] == 0).all()
+    np.testing.assert_array_equal(got["depth"] == 0, ~got["valid"])  # the format's invariant
     np.testing.assert_array_equal(got["instances"], np.where(expect_valid, data["instances"], 0))
     np.testing.assert_array_equal(got["color"], data["color"])
     np.testing.assert_array_equal(got["timestamp_ns"], 1000 + np.arange(70))
