@@ -15,8 +15,6 @@ __all__ = ["register"]
 PRESETS = ("sparse", "medium", "dense")
 
 
-@train_app.command("cpn")
-@user_errors
 def cpn(
     store: Annotated[str, typer.Argument(help="Store with episodes and datapoints")],
     out: Annotated[Path, typer.Option(help="Run directory")],
@@ -55,8 +53,6 @@ def cpn(
     say(f"checkpoints: {run / 'last.pt'}, {run / 'best.pt'}")
 
 
-@eval_app.command("nav")
-@user_errors
 def nav(
     cpn: Annotated[str, typer.Option(help="CPN checkpoint (end-to-end baseline: without --vae)")],
     vae: Annotated[str | None, typer.Option(help="seVAE checkpoint whose encoder feeds the CPN")] = None,
@@ -99,4 +95,6 @@ def nav(
 
 
 def register(app: typer.Typer) -> None:
-    """The commands attach to the ``train`` and ``eval`` groups registered by `cli.train`."""
+    """Add ``train cpn`` and ``eval nav`` to the groups that `cli.train` registers on `app`."""
+    train_app.command("cpn")(user_errors(cpn))
+    eval_app.command("nav")(user_errors(nav))

@@ -66,7 +66,6 @@ def learned_scorer_factory(
     import torch
 
     from depthkit.data.normalize import normalize_depth
-    from depthkit.navigation.scorers import geometry_scorer
     from depthkit.planning.planner import cpn_scorer
     from depthkit.sim.noise import apply_sensor_noise
     from depthkit.train.cpn import load_cpn
@@ -97,7 +96,6 @@ def learned_scorer_factory(
             latent = encoder.encode(x)[0] if encoder is not None else cpn.image_features(x)[0]  # type: ignore[operator]
         return cpn_scorer(cpn, latent)
 
-    _ = geometry_scorer
     return make
 
 

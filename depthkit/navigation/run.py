@@ -62,8 +62,6 @@ class RunResult:
         return d
 
 
-# scorer_factory(world, pose_fn) -> the planner's scorer for this run; render_fn(pose) -> (depth, ids)
-ScorerFactory = Callable[[Callable[[], tuple[np.ndarray, float]], Callable[[np.ndarray], np.ndarray]], Any]
 
 
 def fly_course(
