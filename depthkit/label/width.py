@@ -11,6 +11,8 @@ width_m = width_px * median depth / fx.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -38,7 +40,9 @@ def measure_width_px(mask: np.ndarray) -> float:
     up = cv2.resize(m, (2 * m.shape[1], 2 * m.shape[0]), interpolation=cv2.INTER_NEAREST)
     up = cv2.copyMakeBorder(up, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dist = cv2.distanceTransform(up, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return float(dist.max())
+    # The exact distance is the root of a whole number of squared pixels; cv2's float32
+    # result can differ in the last bit with how its threads split the image, so snap it.
+    return math.sqrt(round(float(dist.max()) ** 2))
 
 
 def measure_width_m(mask: np.ndarray, depth_m: np.ndarray, fx: float, *, max_depth_m: float | None = None) -> float:

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -65,3 +66,23 @@ def test_pixel_widths_of_bands() -> None:
     edge = np.zeros((40, 40), bool)
     edge[:, :3] = True  # cut lengthwise by the image edge: as wide as what shows
     assert measure_width_px(edge) == 3
+
+
+def test_width_is_exact_and_repeatable() -> None:
+    """The width is the root of a whole number of squared half pixels, the same on every call."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        mask = np.zeros((120, 200), np.uint8)
+        cv2.ellipse(
+            mask,
+            (100, 60),
+            (int(rng.integers(5, 90)), int(rng.integers(2, 50))),
+            float(rng.uniform(0, 180)),
+            0,
+            360,
+            1,
+            -1,
+        )
+        first = measure_width_px(mask)
+        assert abs(first**2 - round(first**2)) < 1e-9
+        assert all(measure_width_px(mask) == first for _ in range(3))
