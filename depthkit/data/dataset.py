@@ -1,9 +1,12 @@
 """PyTorch datasets over a store split and over an export.
 
 Arrays are opened lazily in each process (nothing zarr-related crosses a fork or a pickle),
-and whole zarr shards of 64 frames are decoded at once and kept in a small cache, so a
-sampler that visits frames shard by shard (`ShardAwareSampler`) reads each shard once per
-epoch. Each item is a dict of tensors: ``depth`` (1,H,W) in [0, 1] with invalid pixels at
+and whole zarr shards of 64 frames are fetched at once and kept, still compressed, in a
+small cache, so a sampler that visits frames shard by shard (`ShardAwareSampler`) reads
+each shard once per epoch. A frame is decoded only when its batch is built, into a buffer
+that stays in the CPU cache while the frame is normalised and weighted.
+
+Each item is a dict of tensors: ``depth`` (1,H,W) in [0, 1] with invalid pixels at
 `INVALID_VALUE`, ``valid`` (1,H,W) bool, ``weight`` (1,H,W) the seVAE loss weights,
 ``instances`` (H,W) int32 (optional), ``index`` (shard number, frame) and ``flipped``.
 """
@@ -16,16 +19,25 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, get_worker_info
 
 from depthkit.data.errors import DataError
-from depthkit.data.normalize import normalize_depth
+from depthkit.data.normalize import INVALID_VALUE, normalize_depth
 from depthkit.data.splits import Side, load_split
-from depthkit.label.weights import PROPOSED_LABEL, WeightConfig, thin_weights
+from depthkit.label.weights import FrameWeigher, WeightConfig, is_proposal
 from depthkit.store import FRAMES_PER_SHARD, open_store
 from depthkit.store.store import Store
 
 __all__ = ["ExportDataset", "StoreDataset", "flip_item"]
+
+
+def batch_tensor(shape: tuple[int, ...], dtype: torch.dtype, shared: bool) -> torch.Tensor:
+    """An uninitialised tensor, in shared memory when `shared` (as default_collate does in workers)."""
+    if not shared:
+        return torch.empty(shape, dtype=dtype)
+    numel = int(np.prod(shape))
+    storage = torch.empty(0, dtype=dtype)._typed_storage()._new_shared(numel)
+    return torch.empty(0, dtype=dtype).new(storage).view(shape)
 
 
 def flip_item(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -76,6 +88,10 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
         ).astype(np.int64)
         self._store: Store | None = None
         self._cache: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
+        self._thin: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._weigher = FrameWeigher(self.weights)
+        self._scratch_depth = np.empty((self.meta.height, self.meta.width), np.uint16)
+        self._scratch_inst = np.empty((self.meta.height, self.meta.width), np.uint16)
 
     def __len__(self) -> int:
         return len(self.refs)
@@ -84,7 +100,17 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
         state = dict(self.__dict__)
         state["_store"] = None  # reopened lazily in each worker
         state["_cache"] = OrderedDict()
+        state["_thin"] = {}
+        state["_weigher"] = FrameWeigher(self.weights)
+        state["_scratch_depth"] = np.empty_like(self._scratch_depth)
+        state["_scratch_inst"] = np.empty_like(self._scratch_inst)
         return state
+
+    def worker_copy(self) -> StoreDataset:
+        """A copy with its own store handle, caches and scratch space, for one loader thread."""
+        clone = object.__new__(type(self))
+        clone.__dict__.update(self.__getstate__())
+        return clone
 
     def block_of(self, i: int) -> tuple[int, int]:
         shard, frame = self.refs[i]
@@ -95,6 +121,18 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             self._store = open_store(self.path)
         return self._store
 
+    def _thin_rows(self, shard_index: int) -> tuple[np.ndarray, np.ndarray]:
+        """(frame, instance) of the shard's thin objects, read once per shard and process."""
+        hit = self._thin.get(shard_index)
+        if hit is None:
+            obj = self._open().shard(self.shard_ids[shard_index]).objects()
+            is_thin = obj["thin"].astype(bool)
+            if self.include_proposals:
+                is_thin |= is_proposal(obj["label"])
+            hit = obj["frame"][is_thin].astype(np.int64), obj["instance"][is_thin].astype(np.int64)
+            self._thin[shard_index] = hit
+        return hit
+
     def _block(self, shard_index: int, block: int) -> dict[str, Any]:
         key = (shard_index, block)
         hit = self._cache.get(key)
@@ -102,63 +140,71 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             self._cache.move_to_end(key)
             return hit
         shard = self._open().shard(self.shard_ids[shard_index])
-        # the format guarantees depth == 0 exactly where a pixel is invalid, so the valid
-        # mask comes from depth instead of being decoded a second time
-        arrays = shard.read_block(["depth", "instances"], block)
-        arrays["valid"] = arrays["depth"] > 0
-        obj = shard.objects()
         start = block * FRAMES_PER_SHARD
-        is_thin = obj["thin"].astype(bool)
-        if self.include_proposals:
-            is_thin |= obj["label"].astype(str) == PROPOSED_LABEL
-        frames = obj["frame"][is_thin]
-        ids = obj["instance"][is_thin]
-        thin = [ids[frames == start + j] for j in range(len(arrays["depth"]))]
-        entry = {**arrays, "thin": thin}
+        frames, ids = self._thin_rows(shard_index)
+        here = (frames >= start) & (frames < start + FRAMES_PER_SHARD)
+        # the format guarantees depth == 0 exactly where a pixel is invalid, so the valid
+        # mask comes from depth; instance maps are decoded only when something needs them
+        names = ["depth", "instances"] if here.any() or self.with_instances else ["depth"]
+        entry: dict[str, Any] = shard.read_encoded_block(names, block)
+        n = len(entry["depth"])
+        thin = [np.unique(ids[here & (frames == start + j)]) for j in range(n)]
+        entry["thin"] = [t[t > 0] for t in thin]
         self._cache[key] = entry
         while len(self._cache) > self.cache_blocks:
             self._cache.popitem(last=False)
         return entry
 
-    def gather(self, indices: list[int] | np.ndarray) -> dict[str, torch.Tensor]:
-        """A whole batch at once: each block decoded once, weights and normalisation vectorised."""
+    def gather(
+        self, indices: list[int] | np.ndarray, generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
+        """A whole batch at once, frame by frame into the batch's tensors.
+
+        Each block is decoded once; each frame is normalised and weighted while it is in
+        cache, straight into its row (in a DataLoader worker the rows live in shared memory,
+        so handing the batch to the main process copies nothing). Flips are drawn from
+        `generator` (torch's global one by default).
+        """
         refs = self.refs[np.asarray(indices, dtype=np.int64)]
-        keys = refs[:, 0] * 1_000_000 + refs[:, 1] // FRAMES_PER_SHARD
-        if (keys == keys[0]).all():  # the usual case with the shard-aware sampler: one block, no loop
-            entry = self._block(int(refs[0, 0]), int(refs[0, 1]) // FRAMES_PER_SHARD)
-            js = refs[:, 1] % FRAMES_PER_SHARD
-            units, valid, inst = entry["depth"][js], entry["valid"][js], entry["instances"][js]
-            thin = [entry["thin"][j] for j in js]
-        else:
-            parts = []
-            for shard_index, frame in refs:
-                entry = self._block(int(shard_index), int(frame) // FRAMES_PER_SHARD)
-                parts.append((entry, int(frame) % FRAMES_PER_SHARD))
-            units = np.stack([e["depth"][j] for e, j in parts])
-            valid = np.stack([e["valid"][j] for e, j in parts])
-            inst = np.stack([e["instances"][j] for e, j in parts])
-            thin = [e["thin"][j] for e, j in parts]
-        n = len(refs)
-        cfg = self.weights
-        weight = thin_weights(inst, thin, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
+        n, h, w = len(refs), self.meta.height, self.meta.width
+        shared = get_worker_info() is not None
+        depth = batch_tensor((n, 1, h, w), torch.float32, shared)
+        valid = batch_tensor((n, 1, h, w), torch.bool, shared)
+        weight = batch_tensor((n, 1, h, w), torch.float32, shared)
+        instances = batch_tensor((n, h, w), torch.int32, shared) if self.with_instances else None
+        mirror = torch.rand(n, generator=generator) < 0.5 if self.flip else torch.zeros(n, dtype=torch.bool)
+        d, v, wt = depth.numpy(), valid.numpy(), weight.numpy()
+        scale = np.float32(self.meta.depth_unit_m / self.meta.max_depth_m)
+        one = np.float32(1.0)
+        for i, (shard_index, frame) in enumerate(refs.tolist()):
+            entry = self._block(shard_index, frame // FRAMES_PER_SHARD)
+            j = frame % FRAMES_PER_SHARD
+            units = entry["depth"].decode(j, self._scratch_depth)
+            inst = entry["instances"].decode(j, self._scratch_inst) if "instances" in entry else None
+            if mirror[i]:
+                units = units[:, ::-1]
+                inst = inst[:, ::-1] if inst is not None else None
+            np.multiply(units, scale, out=d[i, 0])
+            np.minimum(d[i, 0], one, out=d[i, 0])
+            np.greater(units, 0, out=v[i, 0])
+            if INVALID_VALUE != 0.0:
+                np.copyto(d[i, 0], np.float32(INVALID_VALUE), where=~v[i, 0])
+            thin = entry["thin"][j]
+            if thin.size and inst is not None:
+                self._weigher(inst, thin, wt[i, 0])
+            else:
+                wt[i, 0].fill(1.0)
+            if instances is not None and inst is not None:
+                instances[i] = torch.from_numpy(inst.astype(np.int32))
         batch = {
-            "depth": torch.from_numpy(normalize_depth(units, valid, self.meta.depth_unit_m, self.meta.max_depth_m))[
-                :, None
-            ],
-            "valid": torch.from_numpy(valid)[:, None],
-            "weight": torch.from_numpy(weight)[:, None],
+            "depth": depth,
+            "valid": valid,
+            "weight": weight,
             "index": torch.from_numpy(refs.copy()),
-            "flipped": torch.zeros(n, dtype=torch.bool),
+            "flipped": mirror,
         }
-        if self.with_instances:
-            batch["instances"] = torch.from_numpy(inst.astype(np.int32))
-        if self.flip:
-            mirror = torch.rand(n) < 0.5
-            if mirror.any():
-                for key in ("depth", "valid", "weight", "instances"):
-                    if key in batch:
-                        batch[key][mirror] = torch.flip(batch[key][mirror], dims=(-1,))
-                batch["flipped"] = mirror
+        if instances is not None:
+            batch["instances"] = instances
         return batch
 
     def __getitems__(self, indices: list[int]) -> dict[str, torch.Tensor]:

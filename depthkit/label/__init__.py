@@ -6,6 +6,7 @@ from depthkit.label.errors import LabelError
 from depthkit.label.rewrite import BlockRelabel, rewrite_labels
 from depthkit.label.weights import (
     PROPOSED_LABEL,
+    FrameWeigher,
     WeightConfig,
     is_proposal,
     shard_thin_ids,
@@ -20,6 +21,7 @@ __all__ = [
     "DEFAULT_MAX_WIDTH_M",
     "PROPOSED_LABEL",
     "BlockRelabel",
+    "FrameWeigher",
     "LabelError",
     "LabelReport",
     "WeightConfig",

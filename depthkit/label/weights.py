@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PROPOSED_LABEL",
+    "FrameWeigher",
     "WeightConfig",
     "is_proposal",
     "shard_thin_ids",
@@ -145,6 +146,26 @@ def thin_weights(
 
 
 _MAX_IDS = 1 << 16  # instance maps are uint16
+
+
+class FrameWeigher:
+    """`thin_weights` of one image into a given array, for loaders that call it per frame.
+
+    It skips the argument checks and keeps one id table for all calls; `thin_ids` must be
+    sorted, unique, positive and below 65536 (as `thin_id_lists` gives them).
+    """
+
+    def __init__(self, config: WeightConfig | None = None) -> None:
+        self.config = config or WeightConfig()
+        self._slots = np.zeros(_MAX_IDS, dtype=np.int32)
+
+    def __call__(self, instances: np.ndarray, thin_ids: np.ndarray, out: np.ndarray) -> None:
+        """Fill the C-contiguous float32 `out` with ν of the (H, W) `instances`."""
+        if not out.flags.c_contiguous or out.dtype != np.float32:
+            raise LabelError("out must be a C-contiguous float32 array")
+        cfg = self.config
+        flat = np.ascontiguousarray(instances).reshape(-1)
+        _frame_weights(flat, thin_ids, self._slots, out.reshape(-1), cfg.w_const, cfg.nu_min, cfg.p_min)
 
 
 def _frame_weights(

@@ -62,8 +62,6 @@ class RunResult:
         return d
 
 
-
-
 def fly_course(
     world: World,
     make_scorer: Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any],

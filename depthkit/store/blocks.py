@@ -21,7 +21,7 @@ import zarr
 from zarr.core.buffer import cpu, default_buffer_prototype
 from zarr.core.sync import sync
 
-__all__ = ["fast_layout", "read_block", "write_block"]
+__all__ = ["EncodedBlock", "fast_layout", "read_block", "read_encoded_block", "write_block"]
 
 _EMPTY = np.uint64(2**64 - 1)
 
@@ -63,36 +63,99 @@ def _shard_key(arr: zarr.Array, shard_index: int) -> str:
     return f"{arr.path}/c/" + "/".join(coords) if arr.path else "c/" + "/".join(coords)
 
 
-def read_block(arr: zarr.Array, shard_index: int) -> np.ndarray:
-    """Frames of zarr shard `shard_index` of `arr` (the last one may be shorter)."""
+class EncodedBlock:
+    """The frames of one zarr shard, kept compressed; `decode` unpacks one frame at a time.
+
+    A loader that holds blocks this way keeps about a third of the memory of decoded
+    frames, and each frame is decoded into a small buffer that stays in the CPU cache
+    while it is used, instead of a whole block going out to memory and back.
+    """
+
+    def __init__(
+        self,
+        frame_shape: tuple[int, ...],
+        dtype: np.dtype[Any],
+        fill_value: Any,
+        *,
+        raw: np.ndarray | None = None,
+        index: np.ndarray | None = None,
+        zstd: bool = False,
+        decoded: np.ndarray | None = None,
+        n_frames: int = 0,
+    ) -> None:
+        self.frame_shape = frame_shape
+        self.dtype = dtype
+        self.fill_value = fill_value
+        self._raw = raw
+        self._index = index
+        self._zstd = numcodecs.Zstd() if zstd else None
+        self._decoded = decoded
+        self.n_frames = len(decoded) if decoded is not None else n_frames
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held: the compressed shard (or the decoded frames of a foreign layout)."""
+        return int((self._decoded if self._decoded is not None else self._raw).nbytes)  # type: ignore[union-attr]
+
+    def decode(self, j: int, out: np.ndarray | None = None) -> np.ndarray:
+        """Frame `j` of the block, into `out` (C-contiguous, the frame's shape and dtype) if given."""
+        if not 0 <= j < self.n_frames:
+            raise IndexError(f"frame {j} is beyond a block of {self.n_frames}")
+        if out is None:
+            out = np.empty(self.frame_shape, dtype=self.dtype)
+        if self._decoded is not None:
+            np.copyto(out, self._decoded[j])
+            return out
+        assert self._raw is not None and self._index is not None
+        offset, nbytes = self._index[j]
+        if offset == _EMPTY:
+            out[...] = self.fill_value
+            return out
+        encoded = self._raw[int(offset) : int(offset + nbytes)]
+        if self._zstd is not None:
+            self._zstd.decode(encoded, out=out)
+        else:
+            numcodecs.blosc.decompress(encoded, out)
+        return out
+
+    def decode_all(self) -> np.ndarray:
+        out = np.empty((self.n_frames, *self.frame_shape), dtype=self.dtype)
+        for j in range(self.n_frames):
+            self.decode(j, out[j])
+        return out
+
+
+def read_encoded_block(arr: zarr.Array, shard_index: int) -> EncodedBlock:
+    """Zarr shard `shard_index` of `arr` as fetched, frames still compressed."""
     assert arr.shards is not None
     per = arr.shards[0]
     start = shard_index * per
     stop = min(start + per, arr.shape[0])
     if stop <= start:
         raise IndexError(f"shard {shard_index} is beyond {arr.shape[0]} frames")
-    if not fast_layout(arr):
-        return np.asarray(arr[start:stop])
-    buf = sync(arr.store.get(_shard_key(arr, shard_index), prototype=default_buffer_prototype()))
     frame_shape = tuple(arr.shape[1:])
     dtype = np.dtype(arr.dtype.to_native_dtype() if hasattr(arr.dtype, "to_native_dtype") else arr.dtype)
+    if not fast_layout(arr):
+        return EncodedBlock(frame_shape, dtype, arr.fill_value, decoded=np.asarray(arr[start:stop]))
+    buf = sync(arr.store.get(_shard_key(arr, shard_index), prototype=default_buffer_prototype()))
     if buf is None:  # shard never written: all fill value
-        return np.full((stop - start, *frame_shape), arr.fill_value, dtype=dtype)
-    out = np.empty((stop - start, *frame_shape), dtype=dtype)
+        return EncodedBlock(
+            frame_shape, dtype, arr.fill_value, decoded=np.full((stop - start, *frame_shape), arr.fill_value, dtype)
+        )
     raw = np.asarray(buf.as_numpy_array()).view(np.uint8).reshape(-1)  # no copy: frames decode from views
     index = np.frombuffer(raw.data, dtype="<u8", count=2 * per, offset=len(raw) - 16 * per - 4).reshape(per, 2)
-    zstd = numcodecs.Zstd() if type(_inner_codec(arr)).__name__ == "ZstdCodec" else None
-    for j in range(stop - start):
-        offset, nbytes = index[j]
-        if offset == _EMPTY:
-            out[j] = arr.fill_value
-            continue
-        encoded = raw[int(offset) : int(offset + nbytes)]
-        if zstd is not None:
-            zstd.decode(encoded, out=out[j])
-        else:
-            numcodecs.blosc.decompress(encoded, out[j])
-    return out
+    zstd = type(_inner_codec(arr)).__name__ == "ZstdCodec"
+    return EncodedBlock(
+        frame_shape, dtype, arr.fill_value, raw=raw, index=index[: stop - start], zstd=zstd, n_frames=stop - start
+    )
+
+
+def read_block(arr: zarr.Array, shard_index: int) -> np.ndarray:
+    """Frames of zarr shard `shard_index` of `arr` (the last one may be shorter)."""
+    return read_encoded_block(arr, shard_index).decode_all()
 
 
 def write_block(arr: zarr.Array, shard_index: int, frames: np.ndarray) -> None:

@@ -23,7 +23,7 @@ from depthkit import __version__
 from depthkit.errors import StoreError, StoreNotFoundError, StoreVersionError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
-from depthkit.store.blocks import read_block
+from depthkit.store.blocks import EncodedBlock, read_block, read_encoded_block
 from depthkit.store.schema import validate
 
 __all__ = ["Shard", "Store", "StoreMeta", "create_store", "open_store"]
@@ -129,6 +129,10 @@ class Shard:
     def read_block(self, names: Sequence[str], block: int) -> dict[str, np.ndarray]:
         """Frames of zarr shard `block` (frames 64*block ... at most 64*block+63), read whole."""
         return {name: read_block(self.array(name), block) for name in names}
+
+    def read_encoded_block(self, names: Sequence[str], block: int) -> dict[str, EncodedBlock]:
+        """Zarr shard `block` of the named arrays, frames still compressed (see `EncodedBlock`)."""
+        return {name: read_encoded_block(self.array(name), block) for name in names}
 
     @property
     def n_blocks(self) -> int:

@@ -371,9 +371,9 @@ def _train(
                 workers=config.workers,
                 shuffle=True,
                 seed=config.seed,
+                epoch=epoch,
                 distributed=distributed,
             )
-            train_loader.sampler.set_epoch(epoch)  # type: ignore[attr-defined]
             progress.reset(task, total=len(train_loader), description=f"epoch {epoch + 1}/{config.epochs}")
             net.train()
             sums = [0.0, 0.0, 0.0, 0.0]
