@@ -2,7 +2,10 @@
 or the time limit.
 
 The course runs along +x from the start to ``start_x + distance``; the planner knows only
-the goal direction (+x), its partial state and what the camera sees: no map, no position.
+the goal direction, its partial state and what the camera sees: no map, no position. The
+goal direction is +x, tilted toward the course's flight height as an altimeter would tell
+(the height error over `altitude_lookahead_m`), so that the choice between primitives
+that climb and descend a little does not make the robot drift up or down.
 A decision is taken every action step (1/3 s) and its first action flown (receding
 horizon).
 """
@@ -22,7 +25,7 @@ from depthkit.planning.planner import Planner, PlannerConfig
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.world import World
 
-__all__ = ["SECTION_NAMES", "NavConfig", "RunResult", "fly_course"]
+__all__ = ["SECTION_NAMES", "NavConfig", "RunResult", "fly_course", "goal_direction"]
 
 SECTION_NAMES = ("large", "mixed", "thin")
 
@@ -33,6 +36,7 @@ class NavConfig:
     speed: float = 1.0
     time_factor: float = 2.5  # time limit = factor x distance / speed
     height_m: float = 1.5
+    altitude_lookahead_m: float = 5.0
     start_y_m: tuple[float, float] = (-15.0, 15.0)
     start_heading_deg: float = 30.0
     section_length_m: float = 50.0
@@ -60,6 +64,12 @@ class RunResult:
     def summary(self) -> dict[str, Any]:
         d = {k: v for k, v in asdict(self).items() if k != "trajectory"}
         return d
+
+
+def goal_direction(z: float, cfg: NavConfig) -> np.ndarray:
+    """+x, tilted up or down toward the course's flight height."""
+    d = np.array([cfg.altitude_lookahead_m, 0.0, cfg.height_m - z])
+    return d / np.linalg.norm(d)
 
 
 def fly_course(
@@ -94,7 +104,8 @@ def fly_course(
             return s.position.copy(), s.yaw
 
         scorer = make_scorer(pose_fn, depth)
-        decision = Planner(scorer, pcfg).decide(state.partial(), np.array([1.0, 0.0, 0.0]), state.yaw)
+        goal = goal_direction(state.position[2], cfg)
+        decision = Planner(scorer, pcfg).decide(state.partial(), goal, state.yaw)
         wall += time.perf_counter() - tick
         decisions += 1
         dead_ends += int(decision.dead_end)

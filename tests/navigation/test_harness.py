@@ -78,3 +78,12 @@ def test_evaluate_writes_table_and_pictures(tmp_path) -> None:
     assert [{k: v for k, v in t.items() if k != wall_clock} for t in again] == [
         {k: v for k, v in t.items() if k != wall_clock} for t in table
     ]  # same seed, same runs
+
+
+def test_goal_direction_holds_the_flight_height() -> None:
+    from depthkit.navigation.run import goal_direction
+
+    cfg = NavConfig(height_m=1.5)
+    level, low, high = goal_direction(1.5, cfg), goal_direction(0.5, cfg), goal_direction(3.0, cfg)
+    assert np.allclose(level, [1.0, 0.0, 0.0])
+    assert low[2] > 0 > high[2] and np.isclose(np.linalg.norm(low), 1.0)
