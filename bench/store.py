@@ -4,8 +4,10 @@ Prints, from one run on the same realistic frames (smooth surfaces, noise, holes
   - write frames/s and lossless compression ratio of depth: depthkit store vs h5py
     gzip+shuffle vs np.save;
   - shuffled read frames/s: the store read shard-aware (shards in random order, frames
-    shuffled within each shard) and frame-by-frame at random, vs a memory-mapped .npy;
-  - the candidate codecs the store's default was chosen from.
+    shuffled within each shard, decoded one by one as the loader does), by one and by two
+    threads, and frame-by-frame at random through zarr, vs a memory-mapped .npy;
+  - the candidate codecs the store's default was chosen from: write speed, ratio and
+    decode speed (the ceiling of any shard-aware read with that codec).
 
 Usage: python bench/store.py [--frames 512]
 """
@@ -17,6 +19,7 @@ import os
 import shutil
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import h5py
@@ -26,7 +29,7 @@ from zarr.codecs import BloscCodec, ZstdCodec
 
 from depthkit.geometry import Intrinsics
 from depthkit.store import ShardWriter, Source, create_store, open_store, quantize_depth
-from depthkit.store.blocks import write_block
+from depthkit.store.blocks import read_encoded_block, write_block
 from depthkit.synthetic import synthetic_frames
 
 
@@ -97,12 +100,26 @@ def main() -> None:
     ro = open_store(tmp / "s.zarr")
     shard = ro.shard("bench")
     arr = shard.array("depth")
+
+    def shard_aware(blocks: list[int], seed: int) -> int:
+        """Blocks in the given order, frames shuffled within each, decoded one by one."""
+        r = np.random.default_rng(seed)
+        scratch = np.empty(depth.shape[1:], np.uint16)
+        total = 0
+        for b in blocks:
+            enc = shard.read_encoded_block(["depth"], b)["depth"]
+            for j in r.permutation(len(enc)):
+                total += int(enc.decode(int(j), scratch)[0, 0])
+        return total
+
+    blocks = [int(b) for b in rng.permutation(shard.n_blocks)]
     t = time.perf_counter()
-    for b in rng.permutation(shard.n_blocks):
-        block = shard.read_block(["depth"], int(b))["depth"]
-        for j in rng.permutation(len(block)):
-            acc += int(block[j][0, 0])
+    acc += shard_aware(blocks, 1)
     t_block = time.perf_counter() - t
+    t = time.perf_counter()
+    with ThreadPoolExecutor(2) as pool:  # two readers, each owning half of the blocks
+        acc += sum(pool.map(shard_aware, [blocks[0::2], blocks[1::2]], [2, 3]))
+    t_block2 = time.perf_counter() - t
 
     m = min(n, 128)
     t = time.perf_counter()
@@ -113,16 +130,19 @@ def main() -> None:
     print("\nshuffled depth reads                   frames/s   vs .npy mmap")
     print(f"  .npy mmap, random frames             {n / t_mm:8.0f}   1.00x")
     print(f"  store, shard-aware shuffle           {n / t_block:8.0f}   {t_mm / t_block:5.2f}x")
+    print(f"  store, shard-aware, 2 threads        {n / t_block2:8.0f}   {t_mm / t_block2:5.2f}x")
     print(f"  store, random single frames (zarr)   {n / t_rand:8.0f}   {t_mm / t_rand:5.2f}x")
 
     # --- codec candidates -----------------------------------------------------------------
-    print("\ncodec candidates for depth (one frame per chunk, 64 per shard)   write f/s   ratio")
+    print("\ncodec candidates for depth (one frame per chunk, 64 per shard)   write f/s   ratio   decode f/s")
     candidates = {
         "zstd 1 (default)": ZstdCodec(level=1),
         "zstd 3": ZstdCodec(level=3),
         "blosc lz4 bitshuffle": BloscCodec(cname="lz4", clevel=5, shuffle="bitshuffle"),
         "blosc zstd1 bitshuffle": BloscCodec(cname="zstd", clevel=1, shuffle="bitshuffle"),
         "blosc zstd3 noshuffle": BloscCodec(cname="zstd", clevel=3, shuffle="noshuffle"),
+        "blosc lz4 noshuffle": BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle"),
+        "blosc lz4hc 7 noshuffle": BloscCodec(cname="lz4hc", clevel=7, shuffle="noshuffle"),
     }
     for name, codec in candidates.items():
         p = tmp / f"codec-{abs(hash(name))}.zarr"
@@ -139,7 +159,14 @@ def main() -> None:
         for s in range(0, n, 64):
             write_block(a, s // 64, depth[s : s + 64])
         dt = time.perf_counter() - t
-        print(f"  {name:62s} {n / dt:8.0f}   {raw_depth / du(p):5.2f}x")
+        scratch = np.empty(depth.shape[1:], np.uint16)
+        t = time.perf_counter()
+        for s in range(0, n, 64):
+            enc = read_encoded_block(a, s // 64)
+            for j in range(len(enc)):
+                enc.decode(j, scratch)
+        dt_read = time.perf_counter() - t
+        print(f"  {name:62s} {n / dt:8.0f}   {raw_depth / du(p):5.2f}x   {n / dt_read:8.0f}")
     shutil.rmtree(tmp, ignore_errors=True)
     assert acc != -1
     print(f"\n(threads: {os.cpu_count()} cores)")
