@@ -176,12 +176,16 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
         d, v, wt = depth.numpy(), valid.numpy(), weight.numpy()
         scale = np.float32(self.meta.depth_unit_m / self.meta.max_depth_m)
         one = np.float32(1.0)
+        flips = mirror.tolist()
         for i, (shard_index, frame) in enumerate(refs.tolist()):
             entry = self._block(shard_index, frame // FRAMES_PER_SHARD)
             j = frame % FRAMES_PER_SHARD
+            thin = entry["thin"][j]
             units = entry["depth"].decode(j, self._scratch_depth)
-            inst = entry["instances"].decode(j, self._scratch_inst) if "instances" in entry else None
-            if mirror[i]:
+            inst = None
+            if instances is not None or thin.size:  # the map is decoded only when something uses it
+                inst = entry["instances"].decode(j, self._scratch_inst)
+            if flips[i]:
                 units = units[:, ::-1]
                 inst = inst[:, ::-1] if inst is not None else None
             np.multiply(units, scale, out=d[i, 0])
@@ -189,7 +193,6 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             np.greater(units, 0, out=v[i, 0])
             if INVALID_VALUE != 0.0:
                 np.copyto(d[i, 0], np.float32(INVALID_VALUE), where=~v[i, 0])
-            thin = entry["thin"][j]
             if thin.size and inst is not None:
                 self._weigher(inst, thin, wt[i, 0])
             else:
