@@ -14,6 +14,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,8 +37,17 @@ def main() -> None:
     ap.add_argument("--distance", type=float, default=150.0)
     ap.add_argument("--speed", type=float, default=1.5)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--fly-only", action="store_true", help="reuse the models already trained in --out")
+    ap.add_argument("--nav-out", default="nav", help="folder under --out for the flights")
     args = ap.parse_args()
     out = Path(args.out)
+    t0 = time.perf_counter()
+    if not args.fly_only:
+        collect_and_train(args, out)
+    fly(args, out, t0)
+
+
+def collect_and_train(args: argparse.Namespace, out: Path) -> None:
     t0 = time.perf_counter()
     store = create_store(out / "episodes.zarr", exist_ok=True)
     collect_episodes(
@@ -50,7 +60,7 @@ def main() -> None:
         f"collected and built in {time.perf_counter() - t0:.0f} s; {len(dp)} datapoints, "
         f"positive ratio {dp.positive_ratio:.3f}"
     )
-    common = {"store": str(out / "episodes.zarr"), "datapoints": "default", "batch": 64}
+    common: dict[str, Any] = {"store": str(out / "episodes.zarr"), "datapoints": "default", "batch": 64}
     t = time.perf_counter()
     cpn_dir = out / "cpn"
     train_cpn(
@@ -63,7 +73,7 @@ def main() -> None:
             **common,
         ),
         say=print,
-    )  # type: ignore[arg-type]
+    )
     print(f"CPN trained in {time.perf_counter() - t:.0f} s")
     per = json.loads((cpn_dir / "val_steps.json").read_text())
     metrics = [line.split(",") for line in (cpn_dir / "metrics.csv").read_text().splitlines()]
@@ -89,20 +99,24 @@ def main() -> None:
             **common,
         ),
         say=print,
-    )  # type: ignore[arg-type]
+    )
     print(f"end-to-end trained in {time.perf_counter() - t:.0f} s")
+
+
+def fly(args: argparse.Namespace, out: Path, t0: float) -> None:
     t = time.perf_counter()
+    cpn_dir, e2e_dir = out / "cpn", out / "e2e"
     methods = [Method("seVAE-CPN", str(cpn_dir / "best.pt"), args.vae), Method("end-to-end", str(e2e_dir / "best.pt"))]
     evaluate_nav(
         methods,
         ["sparse", "medium", "dense"],
         runs=args.runs,
         config=NavConfig(distance_m=args.distance, speed=args.speed),
-        out=out / "nav",
+        out=out / args.nav_out,
         workers=args.workers,
     )
     print(f"flown in {time.perf_counter() - t:.0f} s")
-    print((out / "nav" / "table.md").read_text())
+    print((out / args.nav_out / "table.md").read_text())
     print("paper (20 runs each): seVAE-CPN 95/80/60 %, end-to-end 95/75/45 % (sparse/medium/dense)")
     print(f"total {time.perf_counter() - t0:.0f} s")
 

@@ -2,12 +2,16 @@
 
 One batched forward pass per decision scores every primitive of the library at every sigma
 point (256 x 13 = 3,328 sequences). Per sequence and sigma point the score is
-s = Σ_{t=1..T} e^(−0.04 t) ĉ_t; its UT mean μ and variance σ² give ĉ^uac = μ + kσ. The safe
-set holds the sequences within `threshold` of the lowest ĉ^uac; among them the one whose
-direction best matches the goal direction (yaw first, then elevation) is chosen, and its
-first action flown (receding horizon). When even the best sequence scores above
-`dead_end` times the largest possible score (Σ_t e^(−0.04 t), every step certain to
-collide), the robot stops and turns in place toward the goal.
+s = Σ_{t=1..T} e^(−0.04 t) ĉ_t; its UT mean μ and variance σ² give ĉ^uac = μ + kσ. As in
+the paper, the safe set is found by thresholding ĉ^uac (at most `threshold`; when nothing
+is that safe, the sequences within `margin` of the lowest), and among the safe sequences
+the one whose velocity is best aligned with the goal direction (largest cosine, in 3-D) is
+chosen; its first action is flown (receding horizon). An absolute threshold matters: the
+collision data make climbing look a little safer than level flight everywhere (the ground
+is below, the sky is empty), and a set relative to the lowest score would keep only the
+climbing primitives. When even the best sequence scores above `dead_end` times the
+largest possible score (Σ_t e^(−0.04 t), every step certain to collide), the robot stops
+and turns in place toward the goal.
 """
 
 from __future__ import annotations
@@ -33,7 +37,8 @@ class PlannerConfig:
     horizon: int = 15
     decay: float = 0.04
     k: float = 0.05
-    threshold: float = 0.15
+    threshold: float = 0.5  # safe: ĉ^uac at most this (about one certain collision late in the horizon)
+    margin: float = 0.15  # when nothing is safe: within this of the lowest ĉ^uac
     dead_end: float = 0.5  # fraction of the largest possible score
     turn_in_place: float = np.radians(30.0)
     sigma_v: float = 0.2
@@ -65,13 +70,26 @@ def _angle(a: np.ndarray) -> np.ndarray:
 
 
 def select(
-    uac: np.ndarray, yaw: np.ndarray, elevation: np.ndarray, goal_yaw: float, goal_elevation: float, threshold: float
+    uac: np.ndarray,
+    yaw: np.ndarray,
+    elevation: np.ndarray,
+    goal_yaw: float,
+    goal_elevation: float,
+    threshold: float,
+    margin: float = 0.0,
 ) -> int:
-    """Index of the safe sequence best aligned with the goal: yaw first, then elevation."""
-    safe = np.flatnonzero(uac <= uac.min() + threshold)
-    dyaw = np.abs(_angle(yaw[safe] - goal_yaw)).round(6)
-    delev = np.abs(elevation[safe] - goal_elevation)
-    return int(safe[np.lexsort((delev, dyaw))[0]])
+    """Index of the safe sequence whose direction is closest to the goal's (lowest ĉ^uac on ties).
+
+    Safe: ĉ^uac at most `threshold`, or, when none is, within `margin` of the lowest.
+    Directions are (yaw, elevation) in the vehicle frame.
+    """
+    safe = np.flatnonzero(uac <= threshold)
+    if not safe.size:
+        safe = np.flatnonzero(uac <= uac.min() + margin)
+    cos = np.cos(elevation[safe]) * np.cos(goal_elevation) * np.cos(yaw[safe] - goal_yaw) + np.sin(
+        elevation[safe]
+    ) * np.sin(goal_elevation)
+    return int(safe[np.lexsort((uac[safe], -cos.round(9)))[0]])
 
 
 class Planner:
@@ -100,7 +118,7 @@ class Planner:
             turn = c.turn_in_place if goal_yaw >= 0 else -c.turn_in_place
             return Decision(np.array([0.0, 0.0, 0.0, turn], np.float32), -1, uac, True)
         prim_yaw, prim_elev = c.library.angles(pitch)
-        idx = select(uac, prim_yaw, prim_elev + pitch, goal_yaw, goal_elev, c.threshold)
+        idx = select(uac, prim_yaw, prim_elev + pitch, goal_yaw, goal_elev, c.threshold, c.margin)
         return Decision(seqs[idx, 0].copy(), idx, uac, False)
 
 

@@ -55,8 +55,14 @@ def test_uac_score_and_selection_on_constructed_scores() -> None:
     yaw = np.array([0.5, 0.0, 0.0, -0.3])
     elev = np.array([0.0, 0.2, 0.0, 0.0])
     uac = np.array([0.0, 0.1, 0.1, 0.5])
-    assert select(uac, yaw, elev, goal_yaw=0.0, goal_elevation=0.0, threshold=0.15) == 2  # yaw, then elevation
+    assert select(uac, yaw, elev, goal_yaw=0.0, goal_elevation=0.0, threshold=0.15) == 2  # straight at the goal
     assert select(uac, yaw, elev, goal_yaw=0.0, goal_elevation=0.0, threshold=0.05) == 0  # only the safest
+    assert select(uac, yaw, elev, goal_yaw=0.0, goal_elevation=0.25, threshold=0.15) == 1  # goal above: climb
+    # nothing under the threshold: the sequences within the margin of the lowest are safe
+    assert select(uac + 1.0, yaw, elev, goal_yaw=0.0, goal_elevation=0.0, threshold=0.5, margin=0.15) == 2
+    # an absolute threshold keeps level flight when climbing only looks a little safer
+    level_vs_up = np.array([0.2, 0.05])
+    assert select(level_vs_up, np.zeros(2), np.array([0.0, 0.3]), 0.0, 0.0, threshold=0.5, margin=0.1) == 0
 
 
 def test_planner_avoids_the_blocked_side_and_turns_in_a_dead_end() -> None:
