@@ -2,7 +2,8 @@
 
 Builds a store of --frames synthetic frames (thin rods, holes) at --height x --width, then
 trains the same seVAE for --steps batches twice: fed by the store loaders (`make_loader`,
-shard-aware, --workers processes, flips on) and fed from tensors already in memory (the
+shard-aware, --workers DataLoader worker processes or, with --backend thread,
+loader threads; flips on) and fed from tensors already in memory (the
 same frames, random batches). The ratio store / memory is the share of time the model does
 not wait for data (target >= 0.95). Encoder latency is the median of --repeats forward
 passes at batch 1. Runs on CUDA when available.
@@ -102,6 +103,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--backend", choices=["thread", "process"], default="process")
     ap.add_argument("--repeats", type=int, default=50)
     args = ap.parse_args()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -128,9 +130,9 @@ def main() -> None:
     r_mem = train_rate(memory_batches(data, args.batch), model, args.steps, size, device)
     torch.manual_seed(0)
     model = SeVAE(*size).to(device)
-    loader = make_loader(ds, batch_size=args.batch, workers=args.workers, seed=0)
+    loader = make_loader(ds, batch_size=args.batch, workers=args.workers, seed=0, backend=args.backend)
     r_store = train_rate(forever(loader), model, args.steps, size, device)
-    print(f"training, batch {args.batch}, {args.steps} steps, {args.workers} workers:")
+    print(f"training, batch {args.batch}, {args.steps} steps, {args.workers} loader workers ({args.backend}):")
     print(f"  from memory  {r_mem:9.1f} frames/s")
     print(f"  from store   {r_store:9.1f} frames/s   ratio {r_store / r_mem:.2f} (target >= 0.95)")
 

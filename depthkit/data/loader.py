@@ -2,14 +2,15 @@
 
 Two ways to run `workers` in parallel, both with the shard-aware sampler:
 
-- ``backend="thread"`` (default): threads in this process, each with its own copy of the
-  dataset. Decoding and the numpy work release the GIL, and batches stay in ordinary
-  memory, so nothing is copied between processes; on a machine with few cores this is the
-  faster choice. Flips come from a generator seeded per batch, so a run repeats exactly
-  whatever the thread timing.
-- ``backend="process"``: a torch DataLoader with worker processes started by
+- ``backend="process"`` (default): a torch DataLoader with worker processes started by
   ``forkserver`` (zarr runs an event-loop thread; a forked child inherits its locks but not
   the thread and can deadlock). Batches are built in shared memory and handed over as is.
+  Training loops keep the GIL for themselves, so this is the choice for training.
+- ``backend="thread"``: threads in this process, each with its own copy of the dataset.
+  Decoding and the numpy work release the GIL and batches never cross a process boundary,
+  and nothing starts up; good where the calling thread mostly waits (encoding, exporting,
+  evaluation). Flips come from a generator seeded per batch, so a run repeats exactly
+  whatever the thread timing.
 
 Either way batch k goes to worker k mod `workers`, and the sampler gives each worker its
 own blocks, so each block is decoded once per epoch (the window of 3 blocks stays below the
@@ -122,7 +123,7 @@ def make_loader(
     epoch: int = 0,
     distributed: bool = False,
     drop_last: bool = False,
-    backend: Backend = "thread",
+    backend: Backend = "process",
     pin_memory: bool = False,
 ) -> ThreadLoader | DataLoader[Batch]:
     """Shuffled (or ordered) batches of `dataset`, shard-aware, in one process or under DDP.

@@ -51,7 +51,7 @@ def test_thread_loader_repeats_with_the_seed(split_store) -> None:
 
     def epoch() -> list[tuple[list[int], list[bool]]]:
         torch.manual_seed(11)
-        loader = make_loader(ds, batch_size=8, workers=2, seed=0)
+        loader = make_loader(ds, batch_size=8, workers=2, seed=0, backend="thread")
         assert isinstance(loader, ThreadLoader)
         return [(b["index"][:, 1].tolist(), b["flipped"].tolist()) for b in loader]
 
