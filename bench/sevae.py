@@ -1,14 +1,14 @@
 """seVAE training throughput from the store vs from memory, and encoder latency at batch 1.
 
 Builds a store of --frames synthetic frames (thin rods, holes) at --height x --width, then
-trains the same seVAE for --steps batches twice: fed by the store loaders (`make_loader`,
+trains the same seVAE for --steps batches twice, in alternating rounds: fed by the store loaders (`make_loader`,
 shard-aware, --workers DataLoader worker processes or, with --backend thread,
 loader threads; flips on) and fed from tensors already in memory (the
 same frames, random batches). The ratio store / memory is the share of time the model does
 not wait for data (target >= 0.95). Encoder latency is the median of --repeats forward
 passes at batch 1. Runs on CUDA when available.
 
-Usage: python bench/sevae.py [--frames 512] [--height 135 --width 240] [--batch 32] [--steps 30] [--workers 2]
+Usage: python bench/sevae.py [--frames 512] [--height 135 --width 240] [--batch 32] [--steps 40] [--workers 2]
 """
 
 from __future__ import annotations
@@ -66,20 +66,30 @@ def step(model: SeVAE, opt: torch.optim.Optimizer, x: torch.Tensor, valid: torch
     opt.step()
 
 
-def train_rate(batches: object, model: SeVAE, steps: int, size: tuple[int, int], device: torch.device) -> float:
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-    it = iter(batches)  # type: ignore[call-overload]
-    for _ in range(3):  # warm-up: worker start, kernels, allocator
-        step(model, opt, *prepare_batch(next(it), size, device))
-    sync(device)
-    t = time.perf_counter()
-    n = 0
-    for _ in range(steps):
-        b = next(it)
-        step(model, opt, *prepare_batch(b, size, device))
-        n += len(b["depth"])
-    sync(device)
-    return n / (time.perf_counter() - t)
+class Trainer:
+    """One model and optimiser fed by one batch source; `run` times `steps` steps."""
+
+    def __init__(self, batches: object, size: tuple[int, int], device: torch.device) -> None:
+        torch.manual_seed(0)
+        self.model = SeVAE(*size).to(device)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
+        self.it = iter(batches)  # type: ignore[call-overload]
+        self.size, self.device = size, device
+        self.frames, self.seconds = 0, 0.0
+
+    def run(self, steps: int, timed: bool = True) -> None:
+        sync(self.device)
+        t = time.perf_counter()
+        for _ in range(steps):
+            b = next(self.it)
+            step(self.model, self.opt, *prepare_batch(b, self.size, self.device))
+            self.frames += len(b["depth"]) if timed else 0
+        sync(self.device)
+        self.seconds += time.perf_counter() - t if timed else 0.0
+
+    @property
+    def rate(self) -> float:
+        return self.frames / self.seconds
 
 
 def forever(loader: object) -> object:
@@ -101,10 +111,11 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=135)
     ap.add_argument("--width", type=int, default=240)
     ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--backend", choices=["thread", "process"], default="process")
     ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--rounds", type=int, default=4, help="memory and store steps alternate in this many rounds")
     args = ap.parse_args()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device.type == "cuda":
@@ -125,16 +136,23 @@ def main() -> None:
     if device.type == "cuda":
         data = {k: v.pin_memory() for k, v in data.items()}
 
-    torch.manual_seed(0)
-    model = SeVAE(*size).to(device)
-    r_mem = train_rate(memory_batches(data, args.batch), model, args.steps, size, device)
-    torch.manual_seed(0)
-    model = SeVAE(*size).to(device)
+    # memory and store alternate in rounds, so that drift in the machine's speed hits both
     loader = make_loader(ds, batch_size=args.batch, workers=args.workers, seed=0, backend=args.backend)
-    r_store = train_rate(forever(loader), model, args.steps, size, device)
-    print(f"training, batch {args.batch}, {args.steps} steps, {args.workers} loader workers ({args.backend}):")
-    print(f"  from memory  {r_mem:9.1f} frames/s")
-    print(f"  from store   {r_store:9.1f} frames/s   ratio {r_store / r_mem:.2f} (target >= 0.95)")
+    mem = Trainer(memory_batches(data, args.batch), size, device)
+    sto = Trainer(forever(loader), size, device)
+    for t_ in (mem, sto):
+        t_.run(3, timed=False)  # warm-up: worker start, kernels, allocator
+    per_round = max(1, args.steps // args.rounds)
+    for _ in range(args.rounds):
+        mem.run(per_round)
+        sto.run(per_round)
+    print(
+        f"training, batch {args.batch}, {args.rounds} x {per_round} steps each, "
+        f"{args.workers} loader workers ({args.backend}):"
+    )
+    print(f"  from memory  {mem.rate:9.1f} frames/s")
+    print(f"  from store   {sto.rate:9.1f} frames/s   ratio {sto.rate / mem.rate:.2f} (target >= 0.95)")
+    model = sto.model
 
     enc = model.eval()
     x = torch.rand(1, 1, *size, device=device)

@@ -19,6 +19,8 @@ dataset's block cache of 4).
 
 from __future__ import annotations
 
+import contextlib
+import os
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -34,6 +36,7 @@ from depthkit.data.sampler import DistributedShardAwareSampler, ShardAwareSample
 __all__ = ["Backend", "BatchDataset", "ThreadLoader", "make_loader"]
 
 Backend = Literal["thread", "process"]
+WORKER_NICENESS = 19
 Batch = dict[str, torch.Tensor]
 
 
@@ -154,4 +157,12 @@ def make_loader(
         drop_last=drop_last,
         collate_fn=collate_batch,
         pin_memory=pin_memory,
+        worker_init_fn=_yield_to_training if workers > 0 else None,
     )
+
+
+def _yield_to_training(worker_id: int) -> None:
+    """Lower a worker's CPU priority: short bursts of decoding then preempt the training
+    process's compute threads less (one stalled thread stalls a whole parallel kernel)."""
+    with contextlib.suppress(OSError):  # not allowed here: keep the default priority
+        os.nice(WORKER_NICENESS)
