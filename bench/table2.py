@@ -77,10 +77,11 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
     print(f"CPN trained in {time.perf_counter() - t:.0f} s")
     per = json.loads((cpn_dir / "val_steps.json").read_text())
     metrics = [line.split(",") for line in (cpn_dir / "metrics.csv").read_text().splitlines()]
-    head, last = metrics[0], metrics[-1]
-    row = dict(zip(head, last, strict=True))
+    rows = [dict(zip(metrics[0], m, strict=True)) for m in metrics[1:]]
+    row = min(rows, key=lambda r: float(r["val_bce"]))  # the epoch kept as best.pt
     print(
-        f"CPN validation BCE {float(row['val_bce']):.4f} vs constant base-rate predictor "
+        f"CPN validation BCE {float(row['val_bce']):.4f} (best epoch {row['epoch']}, flown as best.pt; "
+        f"last epoch {float(rows[-1]['val_bce']):.4f}) vs constant base-rate predictor "
         f"{float(row['base_rate_bce']):.4f}"
     )
     print("per horizon step ROC-AUC: " + " ".join(f"{a:.3f}" for a in per["auc"]))
