@@ -22,6 +22,7 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler, get_worker_info
 from depthkit.data import StoreDataset, make_loader, make_split
 from depthkit.data.dataset import batch_tensor, collate_batch
 from depthkit.data.loader import ThreadLoader
+from depthkit.data.normalize import normalize_depth
 from depthkit.geometry import Intrinsics
 from depthkit.label.weights import FrameWeigher
 from depthkit.store import ShardWriter, Source, create_store
@@ -63,12 +64,10 @@ class NpyDataset(Dataset[dict[str, torch.Tensor]]):
         valid = batch_tensor((n, 1, h, w), torch.bool, shared)
         weight = batch_tensor((n, 1, h, w), torch.float32, shared)
         d, v, wt = depth.numpy(), valid.numpy(), weight.numpy()
-        scale = np.float32(0.001 / 10.0)
         for row, i in enumerate(indices):
             units = a["depth"][i]
-            np.multiply(units, scale, out=d[row, 0])
-            np.minimum(d[row, 0], np.float32(1.0), out=d[row, 0])
             np.greater(units, 0, out=v[row, 0])
+            normalize_depth(units, v[row, 0], 0.001, 10.0, out=d[row, 0])
             self.weigher(a["instances"][i], self.thin[i], wt[row, 0])
         return {"depth": depth, "valid": valid, "weight": weight}
 

@@ -22,7 +22,7 @@ import torch
 from torch.utils.data import Dataset, get_worker_info
 
 from depthkit.data.errors import DataError
-from depthkit.data.normalize import INVALID_VALUE, normalize_depth
+from depthkit.data.normalize import normalize_depth
 from depthkit.data.splits import Side, load_split
 from depthkit.label.weights import FrameWeigher, WeightConfig, is_proposal
 from depthkit.store import FRAMES_PER_SHARD, open_store
@@ -174,8 +174,6 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
         instances = batch_tensor((n, h, w), torch.int32, shared) if self.with_instances else None
         mirror = torch.rand(n, generator=generator) < 0.5 if self.flip else torch.zeros(n, dtype=torch.bool)
         d, v, wt = depth.numpy(), valid.numpy(), weight.numpy()
-        scale = np.float32(self.meta.depth_unit_m / self.meta.max_depth_m)
-        one = np.float32(1.0)
         flips = mirror.tolist()
         for i, (shard_index, frame) in enumerate(refs.tolist()):
             entry = self._block(shard_index, frame // FRAMES_PER_SHARD)
@@ -188,11 +186,8 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             if flips[i]:
                 units = units[:, ::-1]
                 inst = inst[:, ::-1] if inst is not None else None
-            np.multiply(units, scale, out=d[i, 0])
-            np.minimum(d[i, 0], one, out=d[i, 0])
             np.greater(units, 0, out=v[i, 0])
-            if INVALID_VALUE != 0.0:
-                np.copyto(d[i, 0], np.float32(INVALID_VALUE), where=~v[i, 0])
+            normalize_depth(units, v[i, 0], self.meta.depth_unit_m, self.meta.max_depth_m, out=d[i, 0])
             if thin.size and inst is not None:
                 self._weigher(inst, thin, wt[i, 0])
             else:

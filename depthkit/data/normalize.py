@@ -15,10 +15,19 @@ __all__ = ["INVALID_VALUE", "normalize_depth"]
 INVALID_VALUE = 0.0
 
 
-def normalize_depth(depth_units: np.ndarray, valid: np.ndarray, depth_unit_m: float, max_depth_m: float) -> np.ndarray:
-    """uint16 store depth (any leading shape) -> float32 in [0, 1], invalid = INVALID_VALUE."""
+def normalize_depth(
+    depth_units: np.ndarray,
+    valid: np.ndarray,
+    depth_unit_m: float,
+    max_depth_m: float,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """uint16 store depth (any leading shape) -> float32 in [0, 1], invalid = INVALID_VALUE.
+
+    `out`, a float32 array of the same shape, is filled and returned instead of a new one.
+    """
     scale = np.float32(depth_unit_m / max_depth_m)
-    out = np.multiply(depth_units, scale, dtype=np.float32)
+    out = np.multiply(depth_units, scale, dtype=np.float32, out=out)
     np.minimum(out, np.float32(1.0), out=out)  # uint16 input is never negative
     np.copyto(out, np.float32(INVALID_VALUE), where=~valid)
     return out

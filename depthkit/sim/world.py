@@ -31,6 +31,16 @@ PRESETS: dict[str, tuple[float, float, float, float]] = {
     "dense": (6.0, 6.0, 3.0, 2.5),
 }
 MAX_OBJECTS = 60000  # instance ids are uint16
+# config fields that are (low, high) ranges in metres
+RANGE_FIELDS = (
+    "large_size_m",
+    "large_height_m",
+    "wall_length_m",
+    "wall_thickness_m",
+    "thin_width_m",
+    "thin_length_m",
+    "wire_height_m",
+)
 # Grounded obstacles reach this far below z = 0, so that no face lies in the ground plane
 # (coplanar faces would make the visible id depend on drawing order).
 SINK_M = 0.1
@@ -82,15 +92,7 @@ class WorldConfig:
         if unknown:
             raise ValueError(f"unknown world config keys: {', '.join(sorted(unknown))}")
         kw: dict[str, Any] = dict(d)
-        for k in (
-            "large_size_m",
-            "large_height_m",
-            "wall_length_m",
-            "wall_thickness_m",
-            "thin_width_m",
-            "thin_length_m",
-            "wire_height_m",
-        ):
+        for k in RANGE_FIELDS:
             if k in kw:
                 kw[k] = _pair(kw[k])
         if "radii" in kw:
@@ -114,15 +116,7 @@ class WorldConfig:
         est = sum(length * width / (r * r) for r in self.radii)
         if est > MAX_OBJECTS:
             raise ValueError(f"radii {tuple(self.radii)} would place about {int(est)} objects, more than {MAX_OBJECTS}")
-        for name in (
-            "large_size_m",
-            "large_height_m",
-            "wall_length_m",
-            "wall_thickness_m",
-            "thin_width_m",
-            "thin_length_m",
-            "wire_height_m",
-        ):
+        for name in RANGE_FIELDS:
             lo, hi = getattr(self, name)
             if not (0 < lo <= hi and math.isfinite(hi)):
                 raise ValueError(f"{name} must be a range 0 < low <= high, got ({lo}, {hi})")
