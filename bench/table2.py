@@ -1,11 +1,14 @@
 """The paper's Table II on depthkit data: closed-loop success, seVAE + CPN vs end-to-end.
 
-Collects collision episodes in dense worlds, trains the CPN on the frozen seVAE's latents
-and the end-to-end baseline (ResNet-8 on depth) on the same datapoints, prints the CPN's
-validation metrics per horizon step beside a constant (base-rate) predictor, then flies
+Collects collision episodes in worlds of the `--presets` (shared out evenly), trains the CPN
+on the frozen seVAE's latents and the end-to-end baseline (ResNet-8 on depth) on the same
+datapoints, prints the CPN's validation metrics per horizon step beside a constant
+(base-rate) predictor and beside a blind CPN (the same network given zeros for the latent,
+so it learns from state and actions alone: what the image adds is the gap to it), then flies
 `--runs` courses per preset per method. A long job at a CPU budget: run it in the background.
 
 Usage: python bench/table2.py --vae bench/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
+       [--presets dense] [--fly-only] [--fly-blind]
 """
 
 from __future__ import annotations
@@ -15,8 +18,6 @@ import json
 import time
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from depthkit.episodes.build import build_datapoints, episode_stats
 from depthkit.episodes.collect import CollectConfig, collect_episodes
@@ -39,6 +40,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--fly-only", action="store_true", help="reuse the models already trained in --out")
     ap.add_argument("--nav-out", default="nav", help="folder under --out for the flights")
+    ap.add_argument("--presets", default="dense", help="comma-separated presets the episodes are collected in")
+    ap.add_argument("--fly-blind", action="store_true", help="fly the blind CPN too")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -50,9 +53,12 @@ def main() -> None:
 def collect_and_train(args: argparse.Namespace, out: Path) -> None:
     t0 = time.perf_counter()
     store = create_store(out / "episodes.zarr", exist_ok=True)
-    collect_episodes(
-        store, CollectConfig(preset="dense", episodes=args.episodes, episodes_per_world=20, timeout_s=30.0)
-    )
+    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    for i, preset in enumerate(presets):
+        share = args.episodes // len(presets) + (i < args.episodes % len(presets))
+        collect_episodes(
+            store, CollectConfig(preset=preset, episodes=share, episodes_per_world=20, timeout_s=30.0, seed=i)
+        )
     dp = build_datapoints(store, flip=True)
     stats = episode_stats(store)
     print(f"episodes: {json.dumps(stats)}")
@@ -75,17 +81,23 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
         say=print,
     )
     print(f"CPN trained in {time.perf_counter() - t:.0f} s")
-    per = json.loads((cpn_dir / "val_steps.json").read_text())
-    metrics = [line.split(",") for line in (cpn_dir / "metrics.csv").read_text().splitlines()]
-    rows = [dict(zip(metrics[0], m, strict=True)) for m in metrics[1:]]
-    row = min(rows, key=lambda r: float(r["val_bce"]))  # the epoch kept as best.pt
-    print(
-        f"CPN validation BCE {float(row['val_bce']):.4f} (best epoch {row['epoch']}, flown as best.pt; "
-        f"last epoch {float(rows[-1]['val_bce']):.4f}) vs constant base-rate predictor "
-        f"{float(row['base_rate_bce']):.4f}"
+    t = time.perf_counter()
+    blind_dir = out / "blind"
+    train_cpn(
+        CPNTrainConfig(
+            vae=None,
+            out=str(blind_dir),
+            epochs=args.cpn_epochs,
+            lr=5e-4,
+            blind=True,
+            resume=(blind_dir / "last.pt").exists(),
+            **common,
+        ),
+        say=print,
     )
-    print("per horizon step ROC-AUC: " + " ".join(f"{a:.3f}" for a in per["auc"]))
-    print(f"min ROC-AUC over steps {np.nanmin(per['auc']):.3f}")
+    print(f"blind CPN trained in {time.perf_counter() - t:.0f} s")
+    for name, run in (("CPN", cpn_dir), ("blind CPN (state and actions only)", blind_dir)):
+        report_cpn(name, run)
     t = time.perf_counter()
     e2e_dir = out / "e2e"
     train_cpn(
@@ -104,10 +116,27 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
     print(f"end-to-end trained in {time.perf_counter() - t:.0f} s")
 
 
+def report_cpn(name: str, run: Path) -> None:
+    """Validation BCE of the best epoch (the one flown) beside the base rate; ROC-AUC per step."""
+    metrics = [line.split(",") for line in (run / "metrics.csv").read_text().splitlines()]
+    rows = [dict(zip(metrics[0], m, strict=True)) for m in metrics[1:]]
+    best = min(rows, key=lambda r: float(r["val_bce"]))  # the epoch kept as best.pt
+    print(
+        f"{name}: validation BCE {float(best['val_bce']):.4f} (best epoch {best['epoch']}, kept as best.pt; "
+        f"last epoch {float(rows[-1]['val_bce']):.4f}) vs constant base-rate predictor "
+        f"{float(best['base_rate_bce']):.4f}; min ROC-AUC over steps at the best epoch "
+        f"{float(best['val_auc_min']):.3f}"
+    )
+    per = json.loads((run / "val_steps.json").read_text())
+    print(f"{name}: per horizon step ROC-AUC, last epoch: " + " ".join(f"{a:.3f}" for a in per["auc"]))
+
+
 def fly(args: argparse.Namespace, out: Path, t0: float) -> None:
     t = time.perf_counter()
     cpn_dir, e2e_dir = out / "cpn", out / "e2e"
     methods = [Method("seVAE-CPN", str(cpn_dir / "best.pt"), args.vae), Method("end-to-end", str(e2e_dir / "best.pt"))]
+    if args.fly_blind:
+        methods.append(Method("blind CPN", str(out / "blind" / "best.pt")))
     evaluate_nav(
         methods,
         ["sparse", "medium", "dense"],

@@ -21,6 +21,9 @@ def cpn(
     datapoints: Annotated[str, typer.Option(help="Datapoint set (see 'depthkit episodes build')")] = "default",
     vae: Annotated[str | None, typer.Option(help="seVAE checkpoint: its frozen encoder gives the latents")] = None,
     end_to_end: Annotated[bool, typer.Option("--end-to-end", help="The baseline: ResNet-8 on depth images")] = False,
+    blind: Annotated[
+        bool, typer.Option("--blind", help="Ablation: state and actions only (zeros for the latent)")
+    ] = False,
     size: Annotated[str | None, typer.Option(help="End-to-end input HxW, e.g. 135x240")] = None,
     epochs: Annotated[int, typer.Option(help="Epochs in all (--resume: up to)")] = 30,
     batch: Annotated[int, typer.Option(help="Datapoints per batch")] = 64,
@@ -33,8 +36,10 @@ def cpn(
     from depthkit.errors import InputError
     from depthkit.train.cpn import CPNTrainConfig, train_cpn
 
-    if end_to_end == (vae is not None):
-        raise InputError(f"{out}: give --vae CKPT for the CPN, or --end-to-end for the baseline (not both)")
+    if sum((end_to_end, vae is not None, blind)) != 1:
+        raise InputError(
+            f"{out}: give one of --vae CKPT (the CPN), --end-to-end (the baseline) or --blind (the ablation)"
+        )
     cfg = CPNTrainConfig(
         store=store,
         datapoints=datapoints,
@@ -47,6 +52,7 @@ def cpn(
         seed=seed,
         resume=resume,
         end_to_end=end_to_end,
+        blind=blind,
         size=size,
     )
     run = train_cpn(cfg, say=say)

@@ -28,6 +28,8 @@ depthkit episodes build "$EPISODES" --flip --balance 0.3
 depthkit episodes stats "$EPISODES"
 depthkit train cpn "$EPISODES" --datapoints default --vae "$WORK/sevae/last.pt" --out "$WORK/cpn" --epochs 50
 depthkit train cpn "$EPISODES" --datapoints default --end-to-end --out "$WORK/e2e" --epochs 50
+# what the image adds: the same CPN with zeros for the latent (its validation BCE is the floor)
+depthkit train cpn "$EPISODES" --datapoints default --blind --out "$WORK/blind" --epochs 50
 
 # --- Table II
 depthkit eval nav --vae "$WORK/sevae/last.pt" --cpn "$WORK/cpn/best.pt" --name seVAE-CPN \

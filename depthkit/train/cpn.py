@@ -57,6 +57,7 @@ class CPNTrainConfig:
     resume: bool = False
     end_to_end: bool = False  # the ORACLE baseline: ResNet-8 on the depth image instead of the latent
     size: str | None = None  # end-to-end input size, e.g. "135x240"; default the store's
+    blind: bool = False  # ablation: the latent input is zeros, so only state and actions inform it
 
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> CPNTrainConfig:
@@ -99,17 +100,27 @@ def step_metrics(probs: np.ndarray, labels: np.ndarray) -> dict[str, list[float]
     return out
 
 
-def latent_datapoints(store_path: str, datapoints: str, vae: str) -> dict[str, np.ndarray]:
-    """d' as arrays: latent (m, J), state, actions, labels, and the episode key of each row."""
-    store = open_store(store_path, "a")
-    ensure_episode_latents(store, vae)
+BLIND_LATENT = 128  # the latent width a blind CPN is built with (the seVAE's J)
+
+
+def latent_datapoints(store_path: str, datapoints: str, vae: str | None) -> dict[str, np.ndarray]:
+    """d' as arrays: latent (m, J), state, actions, labels, and the episode key of each row.
+
+    Without `vae` the latents are zeros (the blind ablation) and the store is only read.
+    """
+    store = open_store(store_path, "a" if vae else "r")
+    if vae:
+        ensure_episode_latents(store, vae)
     dp, attrs = load_datapoints(store, datapoints)
     shards = [store.shard(sid, fmt.EPISODES) for sid in attrs["shards"]]
-    lat = [{n: np.asarray(s.array(n)[:]) for n in LATENT_ARRAYS} for s in shards]
     episodes = [np.asarray(s.array("episode")[:]) for s in shards]
-    latent = np.stack(
-        [lat[e][LATENT_ARRAYS[int(f)]][fr] for e, fr, f in zip(dp.episode, dp.frame, dp.flipped, strict=True)]
-    )
+    if vae:
+        lat = [{n: np.asarray(s.array(n)[:]) for n in LATENT_ARRAYS} for s in shards]
+        latent = np.stack(
+            [lat[e][LATENT_ARRAYS[int(f)]][fr] for e, fr, f in zip(dp.episode, dp.frame, dp.flipped, strict=True)]
+        )
+    else:
+        latent = np.zeros((len(dp.episode), BLIND_LATENT), np.float32)
     key = np.array([e * 100_000 + episodes[e][fr] for e, fr in zip(dp.episode, dp.frame, strict=True)])
     return {
         "latent": latent.astype(np.float32),
@@ -226,6 +237,8 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
     if not config.resume and ((run / "last.pt").exists() or (run / "config.json").exists()):
         raise TrainingError(f"{run}: already holds a run; pass --resume to continue it or choose a new --out")
     size: tuple[int, int] | None = None
+    if config.blind and (config.end_to_end or config.vae):
+        raise TrainingError(f"{run}: --blind trains on state and actions only: give neither --vae nor --end-to-end")
     if config.end_to_end:
         from depthkit.models.sevae import parse_size
 
@@ -234,8 +247,10 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
         size = tuple(arrays["images"].shape[-2:])
         model_config: dict[str, Any] = CPNConfig().to_dict()
     else:
-        if not config.vae:
-            raise TrainingError(f"{run}: --vae CKPT is needed (or --end-to-end for the baseline)")
+        if not config.vae and not config.blind:
+            raise TrainingError(
+                f"{run}: --vae CKPT is needed (or --end-to-end for the baseline, --blind for the ablation)"
+            )
         arrays = latent_datapoints(config.store, config.datapoints, config.vae)
         model_config = CPNConfig(latent=arrays["latent"].shape[1]).to_dict()
     is_val = _split(arrays["episode_key"], config.val, config.seed)
@@ -305,6 +320,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
                 "config": asdict(config),
                 "model_config": model_config,
                 "end_to_end": config.end_to_end,
+                "blind": config.blind,
                 "input_size": list(size) if size else None,
                 "model": model.state_dict(),
                 "optimizer": opt.state_dict(),

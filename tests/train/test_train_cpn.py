@@ -83,6 +83,47 @@ def test_end_to_end_baseline_trains_on_images(episode_store: Path, tmp_path: Pat
     assert model(torch.zeros(2, 1, 135, 240), torch.zeros(2, 6), torch.zeros(2, 15, 4)).shape == (2, 15)
 
 
+def test_blind_ablation_trains_on_state_and_actions_only(episode_store: Path, tmp_path: Path) -> None:
+    from depthkit.navigation.evaluate import Method, learned_scorer_factory
+
+    before = sorted(p.relative_to(episode_store) for p in episode_store.rglob("*"))
+    run = train_cpn(
+        CPNTrainConfig(
+            store=str(episode_store),
+            datapoints="default",
+            vae=None,
+            out=str(tmp_path / "b"),
+            epochs=1,
+            batch=16,
+            blind=True,
+        )
+    )
+    assert sorted(p.relative_to(episode_store) for p in episode_store.rglob("*")) == before  # no latents written
+    _, state = load_cpn(run / "last.pt")
+    assert state["blind"] and not state["end_to_end"]
+    make = learned_scorer_factory(Method("blind", str(run / "last.pt")), 10.0, False, 100.0)
+    pose = lambda: (np.zeros(6, np.float32), 0.0)  # noqa: E731
+    near, far = np.full((135, 240), 0.5, np.float32), np.full((135, 240), 9.0, np.float32)
+    states = np.random.default_rng(0).normal(size=(3, 6)).astype(np.float32)
+    seqs = np.random.default_rng(1).normal(size=(4, 15, 4)).astype(np.float32)
+    # the image never reaches a blind CPN: the same scores whatever it sees
+    scores = make(pose, near)(states, seqs)
+    assert scores.shape == (3, 4, 15)
+    np.testing.assert_array_equal(scores, make(pose, far)(states, seqs))
+    with pytest.raises(Exception, match="--blind"):
+        train_cpn(
+            CPNTrainConfig(
+                store=str(episode_store),
+                datapoints="default",
+                vae=None,
+                out=str(tmp_path / "c"),
+                epochs=1,
+                blind=True,
+                end_to_end=True,
+            )
+        )
+
+
 def test_cli_needs_vae_or_end_to_end(episode_store: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["train", "cpn", str(episode_store), "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "--vae" in r.output
