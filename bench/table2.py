@@ -8,7 +8,7 @@ so it learns from state and actions alone: what the image adds is the gap to it)
 `--runs` courses per preset per method. A long job at a CPU budget: run it in the background.
 
 Usage: python bench/table2.py --vae bench/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
-       [--presets dense] [--fly-only] [--fly-blind]
+       [--presets dense] [--pad hold|random] [--fly-only] [--fly-blind]
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ def main() -> None:
     ap.add_argument("--nav-out", default="nav", help="folder under --out for the flights")
     ap.add_argument("--presets", default="dense", help="comma-separated presets the episodes are collected in")
     ap.add_argument("--fly-blind", action="store_true", help="fly the blind CPN too")
+    ap.add_argument("--pad", default="hold", choices=["hold", "random"], help="horizon padding after a crash")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -59,16 +60,16 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
         collect_episodes(
             store, CollectConfig(preset=preset, episodes=share, episodes_per_world=20, timeout_s=30.0, seed=i)
         )
-    dp = build_datapoints(store, flip=True)
+    dp = build_datapoints(store, name=args.pad, flip=True, pad=args.pad)
     stats = episode_stats(store)
     print(f"episodes: {json.dumps(stats)}")
     print(
         f"collected and built in {time.perf_counter() - t0:.0f} s; {len(dp)} datapoints, "
         f"positive ratio {dp.positive_ratio:.3f}"
     )
-    common: dict[str, Any] = {"store": str(out / "episodes.zarr"), "datapoints": "default", "batch": 64}
+    common: dict[str, Any] = {"store": str(out / "episodes.zarr"), "datapoints": args.pad, "batch": 64}
     t = time.perf_counter()
-    cpn_dir = out / "cpn"
+    cpn_dir = out / f"cpn-{args.pad}"
     train_cpn(
         CPNTrainConfig(
             vae=args.vae,
@@ -82,7 +83,7 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
     )
     print(f"CPN trained in {time.perf_counter() - t:.0f} s")
     t = time.perf_counter()
-    blind_dir = out / "blind"
+    blind_dir = out / f"blind-{args.pad}"
     train_cpn(
         CPNTrainConfig(
             vae=None,
@@ -99,7 +100,7 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
     for name, run in (("CPN", cpn_dir), ("blind CPN (state and actions only)", blind_dir)):
         report_cpn(name, run)
     t = time.perf_counter()
-    e2e_dir = out / "e2e"
+    e2e_dir = out / f"e2e-{args.pad}"
     train_cpn(
         CPNTrainConfig(
             vae=None,
@@ -133,10 +134,10 @@ def report_cpn(name: str, run: Path) -> None:
 
 def fly(args: argparse.Namespace, out: Path, t0: float) -> None:
     t = time.perf_counter()
-    cpn_dir, e2e_dir = out / "cpn", out / "e2e"
+    cpn_dir, e2e_dir = out / f"cpn-{args.pad}", out / f"e2e-{args.pad}"
     methods = [Method("seVAE-CPN", str(cpn_dir / "best.pt"), args.vae), Method("end-to-end", str(e2e_dir / "best.pt"))]
     if args.fly_blind:
-        methods.append(Method("blind CPN", str(out / "blind" / "best.pt")))
+        methods.append(Method("blind CPN", str(out / f"blind-{args.pad}" / "best.pt")))
     evaluate_nav(
         methods,
         ["sparse", "medium", "dense"],

@@ -55,12 +55,22 @@ def build(
     flip: Annotated[bool, typer.Option(help="Add left-right mirrored datapoints")] = False,
     balance: Annotated[float | None, typer.Option(help="Replicate positives up to this ratio")] = None,
     out: Annotated[str, typer.Option(help="Name of the datapoint set")] = "default",
+    pad: Annotated[
+        str, typer.Option(help="Horizon padding after a crash: hold (the last action) or random (per step)")
+    ] = "hold",
     seed: Annotated[int, typer.Option(help="Seed of the random padding")] = 0,
 ) -> None:
     """Build CPN datapoints (index, action sequences, labels) from the episodes."""
     from depthkit.episodes.build import build_datapoints
 
-    dp = build_datapoints(open_store(store, "a"), name=out, flip=flip, balance_ratio=balance, seed=seed)
+    dp = build_datapoints(
+        open_store(store, "a"),
+        name=out,
+        flip=flip,
+        balance_ratio=balance,
+        seed=seed,
+        pad=pad,  # type: ignore[arg-type]  # checked by build_datapoints
+    )
     say(f"datapoints {out!r}: {len(dp)} (positive ratio {dp.positive_ratio:.3f})")
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import zarr
 
 from depthkit import __version__
-from depthkit.episodes.datapoints import Datapoints, balance, concat, episode_datapoints, with_flips
+from depthkit.episodes.datapoints import PAD_MODES, Datapoints, PadMode, balance, concat, episode_datapoints, with_flips
 from depthkit.episodes.errors import EpisodeError
 from depthkit.store import format as fmt
 from depthkit.store.store import Store, utc_now
@@ -47,9 +47,12 @@ def build_datapoints(
     balance_ratio: float | None = None,
     seed: int = 0,
     v_max: float | None = None,
+    pad: PadMode = "hold",
 ) -> Datapoints:
-    """Datapoints of every episode shard, kept in the store as `name`."""
+    """Datapoints of every episode shard, kept in the store as `name` (`pad`: see datapoints)."""
     store.require_writable()
+    if pad not in PAD_MODES:
+        raise EpisodeError(f"{store.path}: unknown padding {pad!r} (choose {' or '.join(PAD_MODES)})")
     shard_ids = store.shard_ids(fmt.EPISODES)
     if not shard_ids:
         raise EpisodeError(f"{store.path}: no episodes; run 'depthkit episodes collect' first")
@@ -75,13 +78,14 @@ def build_datapoints(
                     frames=rows,
                     references=arr["reference"][rows],
                     yaws=arr["yaw"][rows],
+                    pad=pad,
                 )
             )
     dp = concat(parts)
     if flip:
         dp = with_flips(dp)
     if balance_ratio is not None:
-        dp = balance(dp, balance_ratio, rng, v_max or 2.0)
+        dp = balance(dp, balance_ratio, rng, v_max or 2.0, pad)
     if not len(dp):
         raise EpisodeError(f"{store.path}: the episodes give no datapoints (all too short for the horizon?)")
     _write(
@@ -93,6 +97,7 @@ def build_datapoints(
             "horizon": int(dp.actions.shape[1]),
             "flip": flip,
             "balance": balance_ratio,
+            "pad": pad,
             "seed": seed,
         },
     )

@@ -6,9 +6,17 @@ during it (an episode ends at its first collision or at its timeout). For step t
 
 - if the executed future covers T steps, a = a_{t:t+T} and label j (j = 0..T-1, i.e.
   c_{t+1+j}) is 1 from the collision step on;
-- near the end of a collision episode, uniform random actions fill the horizon and every
-  label from the collision on is 1 (whatever is flown after a crash, it stays a crash);
+- near the end of a collision episode, padding fills the horizon and every label from the
+  collision on is 1 (whatever is flown after a crash, it stays a crash);
 - the tails of timeout episodes are dropped: their future is unknown.
+
+Padding (``pad``): ``"hold"`` (default) continues the last executed action, so a padded
+sequence looks like every other one, a primitive held in the vehicle frame. ``"random"``
+fills it with uniformly drawn primitives, one per step, as the paper describes. Because
+episodes fly primitives held for T steps, random padding is recognisable, and near the end
+of an episode only collision datapoints are padded: a network given state and actions
+alone (``train cpn --blind``) learns where the padding starts, i.e. when the crash comes,
+without looking at the image, and the planner's held primitives never show that cue.
 
 A datapoint set is an index (episode shard, frame) plus (m, T, 4) actions, (m, T) labels,
 the (m, 6) states and a flip flag, so latents can replace images without copying them.
@@ -17,13 +25,27 @@ the (m, 6) states and a flip flag, so latents can replace images without copying
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from depthkit.episodes.errors import EpisodeError
 from depthkit.episodes.primitives import from_reference, sample_primitive
 
-__all__ = ["Datapoints", "balance", "concat", "episode_datapoints", "flip_actions", "flip_state", "with_flips"]
+__all__ = [
+    "PAD_MODES",
+    "Datapoints",
+    "PadMode",
+    "balance",
+    "concat",
+    "episode_datapoints",
+    "flip_actions",
+    "flip_state",
+    "with_flips",
+]
+
+PadMode = Literal["hold", "random"]
+PAD_MODES: tuple[PadMode, ...] = ("hold", "random")
 
 # indices negated by a left-right mirror
 STATE_FLIP = np.array([1, -1, 1, -1, -1, 1], dtype=np.float32)  # v_x, v_y, v_z, ω_z, roll, pitch
@@ -46,7 +68,7 @@ class Datapoints:
     actions: np.ndarray  # (m, T, 4) float32
     labels: np.ndarray  # (m, T) float32
     flipped: np.ndarray  # (m,) bool
-    padded: np.ndarray  # (m,) int32: how many random actions fill the horizon
+    padded: np.ndarray  # (m,) int32: how many padding actions fill the horizon
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -65,8 +87,20 @@ def concat(parts: list[Datapoints]) -> Datapoints:
     return Datapoints(*(np.concatenate([getattr(p, f) for p in parts]) for f in Datapoints.__dataclass_fields__))
 
 
+def _check_pad(pad: str) -> None:
+    if pad not in PAD_MODES:
+        raise EpisodeError(f"unknown padding {pad!r} (choose {' or '.join(PAD_MODES)})")
+
+
 def _pad(rng: np.random.Generator, n: int, v_max: float) -> np.ndarray:
     return np.stack([sample_primitive(rng, v_max) for _ in range(n)]) if n else np.zeros((0, 4), np.float32)
+
+
+def _padding(pad: PadMode, executed: np.ndarray, n: int, rng: np.random.Generator, v_max: float) -> np.ndarray:
+    """`n` actions after `executed`: its last one held, or random primitives."""
+    if pad == "hold":
+        return np.repeat(np.asarray(executed[-1:], np.float32), n, axis=0)
+    return _pad(rng, n, v_max)
 
 
 def episode_datapoints(
@@ -81,6 +115,7 @@ def episode_datapoints(
     frames: np.ndarray | None = None,
     references: np.ndarray | None = None,
     yaws: np.ndarray | None = None,
+    pad: PadMode = "hold",
 ) -> Datapoints:
     """Datapoints of one episode (arrays of its R steps); `frames` maps steps to stored frames.
 
@@ -90,6 +125,7 @@ def episode_datapoints(
     per-step actions are used as they are.
     """
     r = len(actions)
+    _check_pad(pad)
     if horizon < 1:
         raise EpisodeError(f"horizon must be at least 1, got {horizon}")
     if not (len(states) == len(collided) == r):
@@ -107,10 +143,10 @@ def episode_datapoints(
             executed = actions[t : min(t + horizon, last)]
         if future >= horizon:
             a = executed
-            pad = 0
+            n_pad = 0
         elif k_c is not None:
-            pad = horizon - future
-            a = np.concatenate([executed, _pad(rng, pad, v_max)])
+            n_pad = horizon - future
+            a = np.concatenate([executed, _padding(pad, executed, n_pad, rng, v_max)])
         else:
             continue  # timeout tail: unknown future
         steps = t + np.arange(horizon)
@@ -118,7 +154,7 @@ def episode_datapoints(
         out_a.append(np.asarray(a, np.float32))
         out_c.append(c)
         keep.append(t)
-        pads.append(pad)
+        pads.append(n_pad)
     m = len(keep)
     idx = np.asarray(keep, dtype=np.int64)
     return Datapoints(
@@ -146,8 +182,11 @@ def with_flips(dp: Datapoints) -> Datapoints:
     return concat([dp, mirrored])
 
 
-def balance(dp: Datapoints, target_ratio: float, rng: np.random.Generator, v_max: float) -> Datapoints:
-    """Replicate positives, each copy with fresh random padding, up to `target_ratio` positives."""
+def balance(
+    dp: Datapoints, target_ratio: float, rng: np.random.Generator, v_max: float, pad: PadMode = "hold"
+) -> Datapoints:
+    """Replicate positives up to `target_ratio` positives; with random padding each copy gets fresh padding."""
+    _check_pad(pad)
     if not 0 < target_ratio < 1:
         raise EpisodeError(f"--balance ratio must be between 0 and 1, got {target_ratio}")
     pos = np.flatnonzero(dp.labels.max(axis=1) > 0)
@@ -157,7 +196,7 @@ def balance(dp: Datapoints, target_ratio: float, rng: np.random.Generator, v_max
     need = int(np.ceil((target_ratio * n - n_pos) / (1 - target_ratio)))
     picks = rng.choice(pos, size=need, replace=True)
     copies = dp.take(picks)
-    for j in range(len(copies)):
+    for j in range(len(copies) if pad == "random" else 0):
         p = int(copies.padded[j])
         if p:
             fresh = _pad(rng, p, v_max)

@@ -26,5 +26,6 @@ def test_impossible_episode_parameters_write_nothing(tmp_path: Path) -> None:
 def test_build_and_eval_refuse_what_is_missing(tmp_path: Path) -> None:
     runner.invoke(app, ["init", str(tmp_path / "s.zarr")])
     one_line_error(runner.invoke(app, ["episodes", "build", str(tmp_path / "s.zarr")]), "no episodes")
+    one_line_error(runner.invoke(app, ["episodes", "build", str(tmp_path / "s.zarr"), "--pad", "zeros"]), "padding")
     one_line_error(runner.invoke(app, ["eval", "nav", "--cpn", str(tmp_path / "none.pt")]), "no such checkpoint")
     one_line_error(runner.invoke(app, ["eval", "nav", "--cpn", "oracle", "--preset", "swamp"]), "--preset")

@@ -1,8 +1,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from depthkit.episodes.datapoints import balance, episode_datapoints, flip_actions, flip_state, with_flips
+from depthkit.episodes.errors import EpisodeError
 
 T = 4
 
@@ -25,8 +27,26 @@ def test_collision_episode_labels_and_padding() -> None:
     assert dp.labels[4].tolist() == [0, 1, 1, 1]  # one real step left before the crash, then padding
     assert dp.padded.tolist() == [0, 0, 0, 1, 2, 3]
     np.testing.assert_array_equal(dp.actions[3, :3], a[3:6])
-    assert (dp.actions[5, 1:, 0] != a[5, 0]).all()  # random padding, not repeats
+    np.testing.assert_array_equal(dp.actions[5], np.repeat(a[5:6], T, axis=0))  # the last action held
     np.testing.assert_array_equal(dp.state, s)
+    rand = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0), pad="random")
+    np.testing.assert_array_equal(rand.labels, dp.labels)
+    np.testing.assert_array_equal(rand.actions[3, :3], a[3:6])
+    assert (rand.actions[5, 1:, 0] != a[5, 0]).all()  # random padding, not repeats
+    with pytest.raises(EpisodeError, match="padding"):
+        episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0), pad="zeros")  # type: ignore[arg-type]
+
+
+def test_held_padding_leaves_no_trace_in_the_actions() -> None:
+    """A sequence of held primitives, padded or not, is constant: actions alone can't tell a crash."""
+    r = 12
+    states = np.zeros((r, 6), np.float32)
+    actions = np.tile(np.array([[1.0, 0.2, 0.0, 0.1]], np.float32), (r, 1))
+    collided = np.zeros(r, bool)
+    collided[-1] = True
+    dp = episode_datapoints(states, actions, collided, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
+    assert dp.padded.max() > 0 and dp.labels.sum() > 0
+    assert (np.diff(dp.actions, axis=1) == 0).all()
 
 
 def test_timeout_tails_are_dropped() -> None:
@@ -37,9 +57,17 @@ def test_timeout_tails_are_dropped() -> None:
 
 def test_balance_replicates_positives_with_fresh_padding() -> None:
     s, a, c = episode(30, True)
-    dp = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
+    held = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0))
+    copies = balance(held, 0.5, np.random.default_rng(1), 2.0)
+    assert abs(copies.positive_ratio - 0.5) < 0.05
+    extra = copies.take(np.arange(len(held), len(copies)))
+    for j in range(len(extra)):  # held padding: plain copies
+        np.testing.assert_array_equal(
+            extra.actions[j], held.actions[int(np.flatnonzero(held.frame == extra.frame[j])[0])]
+        )
+    dp = episode_datapoints(s, a, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0), pad="random")
     before = dp.positive_ratio
-    out = balance(dp, 0.5, np.random.default_rng(1), 2.0)
+    out = balance(dp, 0.5, np.random.default_rng(1), 2.0, "random")
     assert before < 0.2 and abs(out.positive_ratio - 0.5) < 0.05
     extra = out.take(np.arange(len(dp), len(out)))
     padded = extra.padded > 0
