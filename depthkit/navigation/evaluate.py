@@ -186,21 +186,26 @@ def evaluate_nav(
         for r in range(runs)
     ]
     rows: list[dict[str, Any]] = []
-    with make_progress() as progress:
+    # each run is kept as soon as it ends (a line of runs.jsonl and its picture), so a long
+    # evaluation shows its results while it goes and an interrupted one keeps what it flew
+    with make_progress() as progress, open(out / "runs.jsonl", "w") as log:
         task = progress.add_task("nav runs", total=len(jobs), rate="")
+
+        def keep(row: dict[str, Any]) -> None:
+            rows.append(row)
+            log.write(json.dumps({k: v for k, v in row.items() if k != "trajectory"}) + "\n")
+            log.flush()
+            _picture(out / "runs" / f"{row['method']}-{row['preset']}-{row['run']:03d}.png", row, cfg)
+            done = sum(r["success"] for r in rows)
+            progress.update(task, advance=1, rate=f"{done}/{len(rows)} succeeded")
+
         if workers > 1:
             with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
                 for row in pool.map(_run_job, jobs):
-                    rows.append(row)
-                    progress.advance(task)
+                    keep(row)
         else:
             for job in jobs:
-                rows.append(_run_job(job))
-                progress.advance(task)
-    with open(out / "runs.jsonl", "w") as f:
-        for row in rows:
-            f.write(json.dumps({k: v for k, v in row.items() if k != "trajectory"}) + "\n")
-            _picture(out / "runs" / f"{row['method']}-{row['preset']}-{row['run']:03d}.png", row, cfg)
+                keep(_run_job(job))
     table = summarize(rows, [m.name for m in methods], presets)
     write_table(out, table, [m.name for m in methods], presets)
     return table

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -71,6 +73,8 @@ def test_evaluate_writes_table_and_pictures(tmp_path) -> None:
     assert table[0]["success_pct"] in (0.0, 100.0)
     assert (tmp_path / "table.md").read_text().startswith("| method | sparse |")
     assert len(list((tmp_path / "runs").glob("*.png"))) == 1
+    (line,) = (tmp_path / "runs.jsonl").read_text().splitlines()
+    assert json.loads(line)["outcome"] in ("success", "collision", "timeout")
     again = evaluate_nav(
         [Method("oracle", "oracle")], ["sparse"], runs=1, config=cfg, seed=1, out=tmp_path / "b", width=64, height=36
     )
