@@ -21,7 +21,7 @@ import torch
 
 from depthkit.episodes.build import load_datapoints
 from depthkit.store import open_store
-from depthkit.train.cpn import _split, latent_datapoints, load_cpn, step_metrics
+from depthkit.train.cpn import latent_datapoints, load_cpn, step_metrics, validation_mask
 
 
 def scores(checkpoint: str, latent: np.ndarray, arrays: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
@@ -52,7 +52,7 @@ def main() -> None:
     blind = latent_datapoints(args.store, args.datapoints, None)
     seen = latent_datapoints(args.store, args.datapoints, args.vae)
     dp, attrs = load_datapoints(open_store(args.store), args.datapoints)
-    rows = np.flatnonzero(_split(blind["episode_key"], args.val, args.seed))  # the trainer's validation rows
+    rows = np.flatnonzero(validation_mask(blind["episode_key"], args.val, args.seed))  # the trainer's validation rows
     padded = dp.padded[rows] > 0
     labels = blind["labels"][rows]
     print(f"datapoints {args.datapoints!r} (padding: {attrs.get('pad', 'random')}), {len(rows)} validation rows")

@@ -67,54 +67,19 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
         f"collected and built in {time.perf_counter() - t0:.0f} s; {len(dp)} datapoints, "
         f"positive ratio {dp.positive_ratio:.3f}"
     )
-    common: dict[str, Any] = {"store": str(out / "episodes.zarr"), "datapoints": args.pad, "batch": 64}
-    t = time.perf_counter()
-    cpn_dir = out / f"cpn-{args.pad}"
-    train_cpn(
-        CPNTrainConfig(
-            vae=args.vae,
-            out=str(cpn_dir),
-            epochs=args.cpn_epochs,
-            lr=5e-4,
-            resume=(cpn_dir / "last.pt").exists(),
-            **common,
-        ),
-        say=print,
-    )
-    print(f"CPN trained in {time.perf_counter() - t:.0f} s")
-    t = time.perf_counter()
-    blind_dir = out / f"blind-{args.pad}"
-    train_cpn(
-        CPNTrainConfig(
-            vae=None,
-            out=str(blind_dir),
-            epochs=args.cpn_epochs,
-            lr=5e-4,
-            blind=True,
-            resume=(blind_dir / "last.pt").exists(),
-            **common,
-        ),
-        say=print,
-    )
-    print(f"blind CPN trained in {time.perf_counter() - t:.0f} s")
+    common: dict[str, Any] = {"store": str(out / "episodes.zarr"), "datapoints": args.pad, "batch": 64, "lr": 5e-4}
+
+    def train(name: str, run: Path, **options: Any) -> None:
+        t = time.perf_counter()
+        train_cpn(CPNTrainConfig(out=str(run), resume=(run / "last.pt").exists(), **common, **options), say=print)
+        print(f"{name} trained in {time.perf_counter() - t:.0f} s")
+
+    cpn_dir, blind_dir = out / f"cpn-{args.pad}", out / f"blind-{args.pad}"
+    train("CPN", cpn_dir, vae=args.vae, epochs=args.cpn_epochs)
+    train("blind CPN", blind_dir, vae=None, epochs=args.cpn_epochs, blind=True)
     for name, run in (("CPN", cpn_dir), ("blind CPN (state and actions only)", blind_dir)):
         report_cpn(name, run)
-    t = time.perf_counter()
-    e2e_dir = out / f"e2e-{args.pad}"
-    train_cpn(
-        CPNTrainConfig(
-            vae=None,
-            out=str(e2e_dir),
-            epochs=args.e2e_epochs,
-            lr=5e-4,
-            end_to_end=True,
-            size="135x240",
-            resume=(e2e_dir / "last.pt").exists(),
-            **common,
-        ),
-        say=print,
-    )
-    print(f"end-to-end trained in {time.perf_counter() - t:.0f} s")
+    train("end-to-end", out / f"e2e-{args.pad}", vae=None, epochs=args.e2e_epochs, end_to_end=True, size="135x240")
 
 
 def report_cpn(name: str, run: Path) -> None:

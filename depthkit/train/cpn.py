@@ -40,6 +40,7 @@ __all__ = [
     "roc_auc",
     "step_metrics",
     "train_cpn",
+    "validation_mask",
 ]
 
 
@@ -189,7 +190,7 @@ class _Inputs:
         return img
 
 
-def _split(keys: np.ndarray, val: float, seed: int) -> np.ndarray:
+def validation_mask(keys: np.ndarray, val: float, seed: int) -> np.ndarray:
     """True for validation rows: whole episodes by a seeded hash."""
     uniq = np.unique(keys)
     is_val = {int(k): int(hashlib.sha256(f"{seed}:{k}".encode()).hexdigest()[:8], 16) / 16**8 < val for k in uniq}
@@ -253,7 +254,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
             )
         arrays = latent_datapoints(config.store, config.datapoints, config.vae)
         model_config = CPNConfig(latent=arrays["latent"].shape[1]).to_dict()
-    is_val = _split(arrays["episode_key"], config.val, config.seed)
+    is_val = validation_mask(arrays["episode_key"], config.val, config.seed)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     if len(train_idx) == 0:
         raise TrainingError(f"{config.store}: datapoints {config.datapoints!r} leave nothing to train on")
