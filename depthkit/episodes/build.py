@@ -17,7 +17,15 @@ import numpy as np
 import zarr
 
 from depthkit import __version__
-from depthkit.episodes.datapoints import PAD_MODES, Datapoints, PadMode, balance, concat, episode_datapoints, with_flips
+from depthkit.episodes.datapoints import (
+    Datapoints,
+    PadMode,
+    balance,
+    check_pad,
+    concat,
+    episode_datapoints,
+    with_flips,
+)
 from depthkit.episodes.errors import EpisodeError
 from depthkit.store import format as fmt
 from depthkit.store.store import Store, utc_now
@@ -51,8 +59,7 @@ def build_datapoints(
 ) -> Datapoints:
     """Datapoints of every episode shard, kept in the store as `name` (`pad`: see datapoints)."""
     store.require_writable()
-    if pad not in PAD_MODES:
-        raise EpisodeError(f"{store.path}: unknown padding {pad!r} (choose {' or '.join(PAD_MODES)})")
+    check_pad(pad, str(store.path))
     shard_ids = store.shard_ids(fmt.EPISODES)
     if not shard_ids:
         raise EpisodeError(f"{store.path}: no episodes; run 'depthkit episodes collect' first")

@@ -37,6 +37,7 @@ __all__ = [
     "Datapoints",
     "PadMode",
     "balance",
+    "check_pad",
     "concat",
     "episode_datapoints",
     "flip_actions",
@@ -87,9 +88,10 @@ def concat(parts: list[Datapoints]) -> Datapoints:
     return Datapoints(*(np.concatenate([getattr(p, f) for p in parts]) for f in Datapoints.__dataclass_fields__))
 
 
-def _check_pad(pad: str) -> None:
+def check_pad(pad: str, where: str = "") -> None:
+    """Refuse an unknown padding mode; `where` (a path) prefixes the message."""
     if pad not in PAD_MODES:
-        raise EpisodeError(f"unknown padding {pad!r} (choose {' or '.join(PAD_MODES)})")
+        raise EpisodeError(f"{where + ': ' if where else ''}unknown padding {pad!r} (choose {' or '.join(PAD_MODES)})")
 
 
 def _pad(rng: np.random.Generator, n: int, v_max: float) -> np.ndarray:
@@ -125,7 +127,7 @@ def episode_datapoints(
     per-step actions are used as they are.
     """
     r = len(actions)
-    _check_pad(pad)
+    check_pad(pad)
     if horizon < 1:
         raise EpisodeError(f"horizon must be at least 1, got {horizon}")
     if not (len(states) == len(collided) == r):
@@ -186,7 +188,7 @@ def balance(
     dp: Datapoints, target_ratio: float, rng: np.random.Generator, v_max: float, pad: PadMode = "hold"
 ) -> Datapoints:
     """Replicate positives up to `target_ratio` positives; with random padding each copy gets fresh padding."""
-    _check_pad(pad)
+    check_pad(pad)
     if not 0 < target_ratio < 1:
         raise EpisodeError(f"--balance ratio must be between 0 and 1, got {target_ratio}")
     pos = np.flatnonzero(dp.labels.max(axis=1) > 0)
@@ -196,9 +198,10 @@ def balance(
     need = int(np.ceil((target_ratio * n - n_pos) / (1 - target_ratio)))
     picks = rng.choice(pos, size=need, replace=True)
     copies = dp.take(picks)
-    for j in range(len(copies) if pad == "random" else 0):
-        p = int(copies.padded[j])
-        if p:
-            fresh = _pad(rng, p, v_max)
-            copies.actions[j, -p:] = flip_actions(fresh) if copies.flipped[j] else fresh
+    if pad == "random":  # held padding is part of the sequence: plain copies
+        for j in range(len(copies)):
+            p = int(copies.padded[j])
+            if p:
+                fresh = _pad(rng, p, v_max)
+                copies.actions[j, -p:] = flip_actions(fresh) if copies.flipped[j] else fresh
     return concat([dp, copies])

@@ -74,11 +74,11 @@ def learned_scorer_factory(
     if method.cpn == "oracle":
         raise ValueError("the geometry oracle needs the world: use oracle_factory")
     cpn, state = load_cpn(method.cpn)
-    blind = bool(state.get("blind"))
+    if state.get("blind"):  # state and actions only: the image is never looked at
+        no_image = torch.zeros(int(state["model_config"]["latent"]))
+        return lambda pose, depth_m: cpn_scorer(cpn, no_image)
     encoder = None
-    if blind:
-        size = (1, 1)  # the image is not looked at
-    elif method.vae is not None:
+    if method.vae is not None:
         from depthkit.train.sevae import load_model
 
         encoder, _ = load_model(method.vae)
@@ -96,12 +96,7 @@ def learned_scorer_factory(
         v = torch.from_numpy(valid)[None, None]
         x, _, _ = resize_batch(x, v, torch.ones_like(x), size)
         with torch.no_grad():
-            if blind:
-                latent = torch.zeros(int(state["model_config"]["latent"]))
-            elif encoder is not None:
-                latent = encoder.encode(x)[0]
-            else:
-                latent = cpn.image_features(x)[0]  # type: ignore[operator]
+            latent = encoder.encode(x)[0] if encoder is not None else cpn.image_features(x)[0]  # type: ignore[operator]
         return cpn_scorer(cpn, latent)
 
     return make
