@@ -7,8 +7,14 @@ datapoints, prints the CPN's validation metrics per horizon step beside a consta
 so it learns from state and actions alone: what the image adds is the gap to it), then flies
 `--runs` courses per preset per method. A long job at a CPU budget: run it in the background.
 
+With `--planner oracle` the episodes are flown by the planner itself (fed by the geometry
+oracle; a `--explore` share of horizon-long blocks hold random primitives instead) from
+starts heading within `--heading` degrees of +x, so they visit the states the planner
+meets in flight; `--alternatives K` records K counterfactual primitives per step.
+
 Usage: python bench/table2.py --vae bench/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
        [--presets dense] [--pad hold|random] [--fly-only] [--fly-blind]
+       [--planner oracle --explore 0.3 --heading 30] [--alternatives 4]
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from typing import Any
 
 from depthkit.episodes.build import build_datapoints, episode_stats
 from depthkit.episodes.collect import CollectConfig, collect_episodes
+from depthkit.geometry import Intrinsics
 from depthkit.navigation.evaluate import Method, evaluate_nav
 from depthkit.navigation.run import NavConfig
 from depthkit.store import create_store
@@ -43,6 +50,11 @@ def main() -> None:
     ap.add_argument("--presets", default="dense", help="comma-separated presets the episodes are collected in")
     ap.add_argument("--fly-blind", action="store_true", help="fly the blind CPN too")
     ap.add_argument("--pad", default="hold", choices=["hold", "random"], help="horizon padding after a crash")
+    ap.add_argument("--planner", default=None, help="collect with the planner fed by 'oracle' or a CPN checkpoint")
+    ap.add_argument("--explore", type=float, default=0.3, help="with --planner: share of random blocks")
+    ap.add_argument("--heading", type=float, default=180.0, help="start heading within ± degrees of +x")
+    ap.add_argument("--alternatives", type=int, default=0, help="counterfactual primitives recorded per step")
+    ap.add_argument("--skip-blind", action="store_true", help="do not train the blind CPN")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -57,9 +69,27 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     for i, preset in enumerate(presets):
         share = args.episodes // len(presets) + (i < args.episodes % len(presets))
-        collect_episodes(
-            store, CollectConfig(preset=preset, episodes=share, episodes_per_world=20, timeout_s=30.0, seed=i)
+        cfg = CollectConfig(
+            preset=preset,
+            episodes=share,
+            episodes_per_world=20,
+            timeout_s=30.0,
+            seed=i,
+            heading_deg=args.heading,
+            alternatives=args.alternatives,
         )
+        policy = None
+        if args.planner:
+            from dataclasses import replace
+
+            from depthkit.navigation.policy import PolicyConfig, planner_policy_factory
+
+            vae = None if args.planner == "oracle" else args.vae
+            pcfg = PolicyConfig(scorer=args.planner, vae=vae, explore=args.explore, speed=args.speed)
+            cfg = replace(cfg, policy=pcfg.describe())
+            fx = Intrinsics.from_fov(store.meta.width, store.meta.height, cfg.hfov_deg).fx
+            policy = planner_policy_factory(pcfg, cfg, store.meta.max_depth_m, fx)
+        collect_episodes(store, cfg, policy=policy)
     dp = build_datapoints(store, name=args.pad, flip=True, pad=args.pad)
     stats = episode_stats(store)
     print(f"episodes: {json.dumps(stats)}")
@@ -76,9 +106,11 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
 
     cpn_dir, blind_dir = out / f"cpn-{args.pad}", out / f"blind-{args.pad}"
     train("CPN", cpn_dir, vae=args.vae, epochs=args.cpn_epochs)
-    train("blind CPN", blind_dir, vae=None, epochs=args.cpn_epochs, blind=True)
+    if not args.skip_blind:
+        train("blind CPN", blind_dir, vae=None, epochs=args.cpn_epochs, blind=True)
     for name, run in (("CPN", cpn_dir), ("blind CPN (state and actions only)", blind_dir)):
-        report_cpn(name, run)
+        if (run / "metrics.csv").exists():
+            report_cpn(name, run)
     train("end-to-end", out / f"e2e-{args.pad}", vae=None, epochs=args.e2e_epochs, end_to_end=True, size="135x240")
 
 

@@ -28,13 +28,33 @@ def collect(
     v_max: Annotated[float, typer.Option(help="Top speed (m/s)")] = 2.0,
     radius: Annotated[float, typer.Option(help="Robot collision radius (m)")] = 0.3,
     per_world: Annotated[int, typer.Option(help="Episodes per world")] = 20,
+    heading: Annotated[float, typer.Option(help="Start heading within ± this many degrees of +x")] = 180.0,
+    alternatives: Annotated[
+        int, typer.Option(help="Random primitives also flown from each step's state (counterfactual labels)")
+    ] = 0,
+    planner: Annotated[
+        str | None,
+        typer.Option(help="Fly the planner instead of random primitives, scored by 'oracle' (the world) or a CPN"),
+    ] = None,
+    vae: Annotated[str | None, typer.Option(help="seVAE checkpoint for a --planner CPN that reads latents")] = None,
+    explore: Annotated[float, typer.Option(help="With --planner: chance a horizon-long block is random")] = 0.25,
+    speed: Annotated[float, typer.Option(help="With --planner: commanded speed (m/s)")] = 1.5,
     backend: Annotated[str, typer.Option(help="egl or osmesa")] = "egl",
     replace: Annotated[bool, typer.Option(help="Collect again what exists")] = False,
 ) -> None:
-    """Fly random motion primitives until collision or timeout, recording what the camera saw."""
+    """Fly random motion primitives (or the planner) until collision or timeout, recording what the camera saw."""
     from depthkit.episodes.collect import CollectConfig, collect_episodes
     from depthkit.episodes.dynamics import RobotConfig, Timing
 
+    policy_cfg = None
+    if planner is not None:
+        from depthkit.episodes.errors import EpisodeError
+        from depthkit.navigation.policy import PolicyConfig
+
+        policy_cfg = PolicyConfig(scorer=planner, vae=vae, explore=explore, speed=speed)
+        for ckpt in (planner, vae):
+            if ckpt not in (None, "oracle") and not Path(ckpt).is_file():
+                raise EpisodeError(f"{ckpt}: no such checkpoint")
     cfg = CollectConfig(
         preset=preset,
         episodes=episodes,
@@ -43,8 +63,19 @@ def collect(
         episodes_per_world=per_world,
         timing=Timing(horizon=horizon, v_max=v_max),
         robot=RobotConfig(radius=radius),
+        heading_deg=heading,
+        alternatives=alternatives,
+        policy=policy_cfg.describe() if policy_cfg else "random",
     )
-    ids = collect_episodes(create_store(store, exist_ok=True), cfg, backend=backend, replace=replace, say=say)
+    target = create_store(store, exist_ok=True)
+    policy = None
+    if policy_cfg is not None:
+        from depthkit.geometry import Intrinsics
+        from depthkit.navigation.policy import planner_policy_factory
+
+        fx = Intrinsics.from_fov(target.meta.width, target.meta.height, cfg.hfov_deg).fx
+        policy = planner_policy_factory(policy_cfg, cfg, target.meta.max_depth_m, fx)
+    ids = collect_episodes(target, cfg, backend=backend, replace=replace, say=say, policy=policy)
     say(f"{len(ids)} episode shard(s) in {store}: {', '.join(ids)}")
 
 

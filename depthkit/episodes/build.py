@@ -20,6 +20,7 @@ from depthkit import __version__
 from depthkit.episodes.datapoints import (
     Datapoints,
     PadMode,
+    alternative_datapoints,
     balance,
     check_pad,
     concat,
@@ -33,6 +34,7 @@ from depthkit.store.store import Store, utc_now
 __all__ = ["EPISODE_VERSION", "build_datapoints", "datapoint_names", "episode_stats", "load_datapoints"]
 
 EPISODE_VERSION = 1
+ALTERNATIVE_ARRAYS = ("alt_reference", "alt_first_hit")
 FIELDS = ("episode", "frame", "state", "actions", "labels", "flipped", "padded")
 
 
@@ -41,9 +43,9 @@ def _episode_arrays(store: Store, shard_id: str) -> dict[str, np.ndarray]:
     version = int(shard.extra.get("episode_version", EPISODE_VERSION))
     if version > EPISODE_VERSION:
         raise EpisodeError(f"{store.path}/episodes/{shard_id}: episode format {version} is newer than this depthkit")
-    return {
-        k: np.asarray(shard.array(k)[:]) for k in ("state", "action", "reference", "yaw", "collided", "episode", "step")
-    }
+    names = ["state", "action", "reference", "yaw", "collided", "episode", "step"]
+    names += [k for k in ALTERNATIVE_ARRAYS if shard.has(k)]
+    return {k: np.asarray(shard.array(k)[:]) for k in names}
 
 
 def build_datapoints(
@@ -56,8 +58,13 @@ def build_datapoints(
     seed: int = 0,
     v_max: float | None = None,
     pad: PadMode = "hold",
+    alternatives: bool = True,
 ) -> Datapoints:
-    """Datapoints of every episode shard, kept in the store as `name` (`pad`: see datapoints)."""
+    """Datapoints of every episode shard, kept in the store as `name` (`pad`: see datapoints).
+
+    Shards collected with alternatives add their counterfactual datapoints unless
+    `alternatives` is False.
+    """
     store.require_writable()
     check_pad(pad, str(store.path))
     shard_ids = store.shard_ids(fmt.EPISODES)
@@ -70,6 +77,12 @@ def build_datapoints(
         T = horizon or int(collect.get("timing", {}).get("horizon", 15))
         vmax = v_max or float(collect.get("timing", {}).get("v_max", 2.0))
         arr = _episode_arrays(store, sid)
+        with_alt = alternatives and "alt_reference" in arr
+        flown = int(collect.get("timing", {}).get("horizon", 15))
+        if with_alt and flown < T:
+            raise EpisodeError(
+                f"{store.path}/episodes/{sid}: alternatives were flown for a horizon of {flown} steps, not {T}"
+            )
         for e in np.unique(arr["episode"]):
             rows = np.flatnonzero(arr["episode"] == e)
             rows = rows[np.argsort(arr["step"][rows])]
@@ -88,6 +101,18 @@ def build_datapoints(
                     pad=pad,
                 )
             )
+            if with_alt:
+                parts.append(
+                    alternative_datapoints(
+                        arr["state"][rows],
+                        arr["yaw"][rows],
+                        arr["alt_reference"][rows],
+                        arr["alt_first_hit"][rows],
+                        horizon=T,
+                        episode=k,
+                        frames=rows,
+                    )
+                )
     dp = concat(parts)
     if flip:
         dp = with_flips(dp)
@@ -105,6 +130,7 @@ def build_datapoints(
             "flip": flip,
             "balance": balance_ratio,
             "pad": pad,
+            "alternatives": alternatives,
             "seed": seed,
         },
     )

@@ -5,6 +5,16 @@ state, the executed action and whether the robot hit something during the step. 
 episode shard per world (``episodes/<id>`` in the store, committed atomically like frame
 shards); a new world every `episodes_per_world` episodes. The world config and each
 episode's seed are kept in the shard, so any episode can be replayed bit for bit.
+
+Two options make the data look more like what a planner meets in flight. A `policy`
+(e.g. `depthkit.navigation.policy.planner_policy`, the planner itself with random
+primitives mixed in) chooses the actions instead of random primitives, so the states are
+those of goal-directed flight. And with ``alternatives = K`` every step also records K random
+primitives flown from the same state with the same dynamics, held for the horizon, and the
+step at which each would first have collided (``alt_reference`` (n, K, 4), ``alt_first_hit``
+(n, K), T when it stays clear): what would have happened, for the same image, had the robot
+chosen otherwise. In simulation that is exact, and it gives the CPN many contrasting
+sequences per rendered image instead of one.
 """
 
 from __future__ import annotations
@@ -28,7 +38,12 @@ from depthkit.store import ShardWriter, Source
 from depthkit.store import format as fmt
 from depthkit.store.store import Store
 
-__all__ = ["CollectConfig", "EpisodeRecord", "collect_episodes", "collides", "fly_episode"]
+__all__ = ["CollectConfig", "EpisodeRecord", "Policy", "PolicyFactory", "collect_episodes", "collides", "fly_episode"]
+
+# policy(step, state, depth just rendered) -> the action to fly (vehicle frame)
+Policy = Callable[[int, RobotState, np.ndarray], np.ndarray]
+# a fresh policy for each episode, in its world, with the episode's generator
+PolicyFactory = Callable[[World, np.random.Generator], Policy]
 
 
 @dataclass(frozen=True)
@@ -44,6 +59,9 @@ class CollectConfig:
     timing: Timing = field(default_factory=Timing)
     robot: RobotConfig = field(default_factory=RobotConfig)
     hfov_deg: float = 87.0
+    heading_deg: float = 180.0  # start yaw uniform in ±heading_deg around +x
+    alternatives: int = 0  # counterfactual primitives recorded per step
+    policy: str = "random"  # what chose the actions: "random" primitives or a described policy
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -52,6 +70,8 @@ class CollectConfig:
             raise EpisodeError(f"--episodes must be at least 1, got {self.episodes}")
         if self.timeout_s <= 0:
             raise EpisodeError(f"--timeout must be positive, got {self.timeout_s}")
+        if self.alternatives < 0:
+            raise EpisodeError(f"--alternatives must be 0 or more, got {self.alternatives}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -69,6 +89,8 @@ class EpisodeRecord:
     depth: list[np.ndarray]
     ids: list[np.ndarray]
     end: str  # "collision" or "timeout"
+    alt_references: list[np.ndarray] = field(default_factory=list)  # per step (K, 4)
+    alt_first_hit: list[np.ndarray] = field(default_factory=list)  # per step (K,), horizon when clear
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -77,7 +99,7 @@ class EpisodeRecord:
 def collides(world: World, positions: np.ndarray, radius: float, ceiling_m: float | None = None) -> np.ndarray:
     """Whether a sphere of `radius` at each position touches the world (ground and ceiling count)."""
     pts = np.atleast_2d(positions)
-    hit = world.signed_distance(pts) <= radius
+    hit = world.signed_distance(pts, limit=radius + 0.1) <= radius
     hit |= pts[:, 2] <= radius
     if ceiling_m is not None:
         hit |= pts[:, 2] >= ceiling_m - radius
@@ -91,7 +113,7 @@ def _start_state(world: World, cfg: CollectConfig, rng: np.random.Generator) -> 
             [rng.uniform(lo[0] + 2, hi[0] - 2), rng.uniform(lo[1] + 2, hi[1] - 2), rng.uniform(*cfg.flight_height_m)]
         )
         if world.signed_distance(p[None])[0] > cfg.start_clearance_m + cfg.robot.radius:
-            return RobotState(position=p, yaw=float(rng.uniform(-np.pi, np.pi)))
+            return RobotState(position=p, yaw=float(np.radians(rng.uniform(-1, 1) * cfg.heading_deg)))
     raise EpisodeError(
         f"world {world.name}: no collision-free start with {cfg.start_clearance_m} m clearance "
         f"for a robot of radius {cfg.robot.radius} m"
@@ -104,19 +126,20 @@ def fly_episode(
     cfg: CollectConfig,
     rng: np.random.Generator,
     start: RobotState | None = None,
-    policy: Callable[[int, RobotState], np.ndarray] | None = None,
+    policy: Policy | None = None,
 ) -> EpisodeRecord:
-    """One episode; `policy(step, state)` overrides the random primitives (tests, replays)."""
+    """One episode; `policy(step, state, depth)` overrides the random primitives."""
     robot = Robot(cfg.robot, cfg.timing)
     t = cfg.timing
     state = start if start is not None else _start_state(world, cfg, rng)
     max_steps = max(1, round(cfg.timeout_s / t.action_dt))
     rec = EpisodeRecord([], [], [], [], [], [], [], "timeout")
     reference = np.zeros(4)
+    alt_rng = rng.spawn(1)[0] if cfg.alternatives else rng  # its own stream: the flight stays as without them
     for step in range(max_steps):
         depth, ids = render(camera_matrix(state.position, state.yaw, state.pitch, state.roll))
         if policy is not None:
-            reference = to_reference(np.asarray(policy(step, state), np.float32), state.yaw)
+            reference = to_reference(np.asarray(policy(step, state, depth), np.float32), state.yaw)
         elif step % t.horizon == 0:  # a new primitive, held in the world frame for T steps
             reference = to_reference(sample_primitive(rng, t.v_max, state.pitch, cfg.hfov_deg), state.yaw)
         action = from_reference(reference, state.yaw)
@@ -130,11 +153,32 @@ def fly_episode(
         rec.collided.append(hit)
         rec.depth.append(depth)
         rec.ids.append(ids)
+        if cfg.alternatives:
+            refs, first = alternatives(world, robot, state, cfg, alt_rng)
+            rec.alt_references.append(refs)
+            rec.alt_first_hit.append(first)
         if hit:
             rec.end = "collision"
             break
         state = path[-1]
     return rec
+
+
+def alternatives(
+    world: World, robot: Robot, state: RobotState, cfg: CollectConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """`cfg.alternatives` random primitives from `state`: references (K, 4) and first collision steps (K,)."""
+    t = cfg.timing
+    refs = np.stack(
+        [
+            to_reference(sample_primitive(rng, t.v_max, state.pitch, cfg.hfov_deg), state.yaw)
+            for _ in range(cfg.alternatives)
+        ]
+    )
+    pos = robot.rollout_positions(state, refs, t.horizon)  # (K, T, C, 3)
+    hit = np.any(collides(world, pos.reshape(-1, 3), cfg.robot.radius, cfg.ceiling_m).reshape(pos.shape[:3]), axis=-1)
+    first = np.where(hit.any(1), hit.argmax(1), t.horizon).astype(np.int16)
+    return refs.astype(np.float32), first
 
 
 def collect_episodes(
@@ -144,8 +188,13 @@ def collect_episodes(
     backend: str = "egl",
     replace: bool = False,
     say: Callable[[str], None] | None = None,
+    policy: PolicyFactory | None = None,
 ) -> list[str]:
-    """Collect `cfg.episodes` episodes into episode shards; returns their ids."""
+    """Collect `cfg.episodes` episodes into episode shards; returns their ids.
+
+    `policy` makes each episode's policy (random primitives without one); describe it in
+    `cfg.policy`, which is kept with the shard and is part of its identity.
+    """
     store.require_writable()
     meta = store.meta
     intr = Intrinsics.from_fov(meta.width, meta.height, cfg.hfov_deg)
@@ -187,9 +236,15 @@ def collect_episodes(
                         def render_pose(pose: np.ndarray, wld: World = world) -> tuple[np.ndarray, np.ndarray]:
                             return renderer.render(wld, pose)
 
-                        rec = fly_episode(world, render_pose, cfg, np.random.default_rng(seed))
+                        rng = np.random.default_rng(seed)
+                        rec = fly_episode(world, render_pose, cfg, rng, policy=policy(world, rng) if policy else None)
                         for k in range(len(rec)):
                             s = rec.states[k]
+                            extra_step = (
+                                {"alt_reference": rec.alt_references[k], "alt_first_hit": rec.alt_first_hit[k]}
+                                if cfg.alternatives
+                                else {}
+                            )
                             frame = writer.append(
                                 rec.depth[k],
                                 timestamp_ns=round(k * cfg.timing.action_dt * 1e9),
@@ -203,7 +258,8 @@ def collect_episodes(
                                     "step": np.int32(k),
                                     "position": s.position.astype(np.float32),
                                     "yaw": np.float32(s.yaw),
-                                },
+                                }
+                                | extra_step,
                             )
                             present, counts = np.unique(rec.ids[k], return_counts=True)
                             for inst, cnt in zip(present, counts, strict=True):

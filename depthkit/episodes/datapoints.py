@@ -18,6 +18,11 @@ of an episode only collision datapoints are padded: a network given state and ac
 alone (``train cpn --blind``) learns where the padding starts, i.e. when the crash comes,
 without looking at the image, and the planner's held primitives never show that cue.
 
+Counterfactual datapoints (`alternative_datapoints`): episodes collected with
+``alternatives`` also record, per step, random primitives flown from that step's state and
+the step each would first have collided at; each gives one more datapoint for the same
+image, with exact labels and no padding.
+
 A datapoint set is an index (episode shard, frame) plus (m, T, 4) actions, (m, T) labels,
 the (m, 6) states and a flip flag, so latents can replace images without copying them.
 """
@@ -36,6 +41,7 @@ __all__ = [
     "PAD_MODES",
     "Datapoints",
     "PadMode",
+    "alternative_datapoints",
     "balance",
     "check_pad",
     "concat",
@@ -167,6 +173,43 @@ def episode_datapoints(
         labels=np.stack(out_c) if m else np.zeros((0, horizon), np.float32),
         flipped=np.zeros(m, bool),
         padded=np.asarray(pads, np.int32),
+    )
+
+
+def alternative_datapoints(
+    states: np.ndarray,
+    yaws: np.ndarray,
+    references: np.ndarray,
+    first_hit: np.ndarray,
+    *,
+    horizon: int,
+    episode: int = 0,
+    frames: np.ndarray | None = None,
+) -> Datapoints:
+    """Datapoints of the alternatives recorded at R steps: `references` (R, K, 4), `first_hit` (R, K).
+
+    Each primitive, held in the world frame, is a constant sequence in the vehicle frame of its
+    step; its label j is 1 from the first colliding step on. `horizon` must not be longer than
+    the one the alternatives were flown for (the future past it is unknown).
+    """
+    refs = np.asarray(references, np.float64)
+    r, k = refs.shape[:2]
+    if horizon < 1:
+        raise EpisodeError(f"horizon must be at least 1, got {horizon}")
+    if np.asarray(first_hit).shape != (r, k) or len(states) != r or len(yaws) != r:
+        raise EpisodeError(f"alternative arrays disagree: {refs.shape} references, {np.shape(first_hit)} first hits")
+    frames = np.arange(r) if frames is None else np.asarray(frames)
+    acts = from_reference(refs, np.asarray(yaws, np.float64)[:, None])  # (R, K, 4)
+    labels = (np.arange(horizon)[None, None] >= np.asarray(first_hit)[..., None]).astype(np.float32)
+    m = r * k
+    return Datapoints(
+        episode=np.full(m, episode, np.int32),
+        frame=np.repeat(frames, k).astype(np.int32),
+        state=np.repeat(np.asarray(states, np.float32), k, axis=0).reshape(m, -1),
+        actions=np.repeat(acts.reshape(m, 1, 4), horizon, axis=1).astype(np.float32),
+        labels=labels.reshape(m, horizon),
+        flipped=np.zeros(m, bool),
+        padded=np.zeros(m, np.int32),
     )
 
 

@@ -22,6 +22,7 @@ from depthkit.episodes.errors import EpisodeError
 
 __all__ = ["Robot", "RobotConfig", "RobotState", "Timing", "yaw_matrix"]
 
+
 G = 9.81
 
 
@@ -146,4 +147,39 @@ class Robot:
         for _ in range(substeps or self.timing.substeps_per_action):
             s = self.substep(s, v_ref, yaw_target)
             out.append(s)
+        return out
+
+    def rollout_positions(self, state: RobotState, references: np.ndarray, steps: int) -> np.ndarray:
+        """Positions (K, steps, C, 3) of K primitives, each held in the world frame from `state`.
+
+        `references` (K, 4) are [v_ref world, yaw target], as `fly_episode` holds them; the
+        integration is `substep`'s, vectorised over K, and the C positions per action step are
+        those the collector checks for collisions (every camera frame, and the step's end).
+        """
+        cfg, t = self.config, self.timing
+        refs = np.asarray(references, np.float64).reshape(-1, 4)
+        k = len(refs)
+        pos = np.repeat(state.position[None].astype(np.float64), k, axis=0)
+        vel = np.repeat(state.velocity[None].astype(np.float64), k, axis=0)
+        yaw = np.full(k, state.yaw, np.float64)
+        checks = [*range(0, t.substeps_per_action, t.substeps_per_frame), t.substeps_per_action - 1]
+        out = np.empty((k, steps, len(checks), 3))
+        for step in range(steps):
+            # the action re-expressed at the step's start: the same v_ref, the yaw target within ±π
+            target = yaw + (refs[:, 3] - yaw + np.pi) % (2 * np.pi) - np.pi
+            c = 0
+            for sub in range(t.substeps_per_action):
+                accel = (refs[:, :3] - vel) / cfg.velocity_lag_s
+                norm = np.linalg.norm(accel, axis=1, keepdims=True)
+                accel = np.where(norm > cfg.max_accel, accel * (cfg.max_accel / np.maximum(norm, 1e-12)), accel)
+                vel = vel + accel * t.dt
+                pos = pos + vel * t.dt
+                rate = np.clip(
+                    ((target - yaw + np.pi) % (2 * np.pi) - np.pi) / cfg.yaw_lag_s, -cfg.max_yaw_rate, cfg.max_yaw_rate
+                )
+                yaw = (yaw + rate * t.dt + np.pi) % (2 * np.pi) - np.pi
+                if sub == checks[c]:
+                    while c < len(checks) and checks[c] == sub:
+                        out[:, step, c] = pos
+                        c += 1
         return out

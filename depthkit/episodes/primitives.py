@@ -21,7 +21,7 @@ def to_reference(action: np.ndarray, yaw: float) -> np.ndarray:
     return np.array([c * a[0] - s * a[1], s * a[0] + c * a[1], a[2], yaw + a[3]])
 
 
-def from_reference(reference: np.ndarray, yaw: float) -> np.ndarray:
+def from_reference(reference: np.ndarray, yaw: float | np.ndarray) -> np.ndarray:
     """[v_ref world, yaw target] -> the action relative to a vehicle with heading `yaw`.
 
     A primitive is held in the world frame, so re-expressed at each step its velocity turns

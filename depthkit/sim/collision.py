@@ -1,12 +1,16 @@
 """A world as a collision model: exact signed distance to the union of its primitives.
 
 Primitives of one kind are stacked into arrays so that distances to all of them come from
-a few vectorised numpy expressions; points are processed in chunks to bound memory.
+a few vectorised numpy expressions; points are processed in chunks to bound memory. Collision
+checks only need to know whether a point is within a small distance of something, so
+`query(points, limit=)` first drops every primitive whose bounding sphere lies farther than
+`limit` from the points' bounding box: in a 150 m world only the few nearby obstacles remain.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import ClassVar
 
 import numpy as np
 
@@ -56,17 +60,50 @@ class CollisionModel:
         self._hs_d = np.array([h.offset for h, _ in hs], dtype=np.float64)
         self._hs_i = np.array([i for _, i in hs], dtype=np.int64)
         self._convex_spheres = [c.bounding_sphere() for c, _ in self._convex]
+        # bounding spheres per kind, for culling (half-spaces are never culled)
+        self._bounds = {
+            "box": (self._box_c, np.linalg.norm(self._box_h, axis=1)),
+            "cyl": (self._cyl_a + 0.5 * self._cyl_len[:, None] * self._cyl_axis, 0.5 * self._cyl_len + self._cyl_r),
+            "sph": (self._sph_c, self._sph_r),
+        }
 
-    def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        return self.query(points)[0]
+    _KIND_ARRAYS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "box": ("_box_c", "_box_r", "_box_h", "_box_i"),
+        "cyl": ("_cyl_a", "_cyl_len", "_cyl_axis", "_cyl_r", "_cyl_i"),
+        "sph": ("_sph_c", "_sph_r", "_sph_i"),
+    }
 
-    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(signed distance (n,), nearest instance id (n,), 0 where the world is empty)."""
+    def _near(self, lo: np.ndarray, hi: np.ndarray) -> CollisionModel:
+        """The model restricted to primitives whose bounding sphere meets the box [lo, hi]."""
+        sub = object.__new__(CollisionModel)
+        sub.__dict__.update(self.__dict__)
+        for kind, names in self._KIND_ARRAYS.items():
+            c, r = self._bounds[kind]
+            keep = np.linalg.norm(c - np.clip(c, lo, hi), axis=1) <= r
+            for name in names:
+                setattr(sub, name, getattr(self, name)[keep])
+        near = [k for k, (c, r) in enumerate(self._convex_spheres) if np.linalg.norm(c - np.clip(c, lo, hi)) <= r]
+        sub._convex = [self._convex[k] for k in near]
+        sub._convex_spheres = [self._convex_spheres[k] for k in near]
+        return sub
+
+    def signed_distance(self, points: np.ndarray, limit: float | None = None) -> np.ndarray:
+        return self.query(points, limit)[0]
+
+    def query(self, points: np.ndarray, limit: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(signed distance (n,), nearest instance id (n,), 0 where the world is empty).
+
+        With `limit`, distances are exact up to `limit` and at least `limit` beyond it (the
+        nearest instance is then only known within `limit`).
+        """
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         dist = np.full(len(p), np.inf)
         ids = np.zeros(len(p), dtype=np.int64)
+        model = self
+        if limit is not None and len(p):
+            model = self._near(p.min(axis=0) - limit, p.max(axis=0) + limit)
         for s in range(0, len(p), self.chunk):
-            d, i = self._query_chunk(p[s : s + self.chunk])
+            d, i = model._query_chunk(p[s : s + self.chunk])
             dist[s : s + len(d)], ids[s : s + len(d)] = d, i
         return dist, ids
 

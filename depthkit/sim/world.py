@@ -181,9 +181,9 @@ class World:
         inst = [o.instance for o in self.objects for _ in o.shapes]
         return CollisionModel(shapes, inst)
 
-    def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        """Exact signed distance (m) from each point (n, 3) to the nearest solid."""
-        return self.collision.signed_distance(points)
+    def signed_distance(self, points: np.ndarray, limit: float | None = None) -> np.ndarray:
+        """Exact signed distance (m) from each point (n, 3) to the nearest solid (up to `limit` if given)."""
+        return self.collision.signed_distance(points, limit)
 
     def object(self, instance: int) -> WorldObject:
         return self.objects[instance - 1]

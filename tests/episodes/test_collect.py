@@ -46,7 +46,7 @@ def test_first_collision_label_is_where_the_wall_is(renderer) -> None:
         cfg,
         np.random.default_rng(0),
         start=start,
-        policy=lambda k, s: np.array([1.5, 0, 0, 0], np.float32),
+        policy=lambda k, s, d: np.array([1.5, 0, 0, 0], np.float32),
     )
     assert rec.end == "collision"
     k_c = len(rec) - 1
@@ -89,7 +89,7 @@ def test_flipped_actions_in_the_mirrored_world_mirror_everything(renderer) -> No
         cfg,
         np.random.default_rng(0),
         start=start,
-        policy=lambda k, s: plan[k],
+        policy=lambda k, s, d: plan[k],
     )
     b = fly_episode(
         mirrored,
@@ -97,7 +97,7 @@ def test_flipped_actions_in_the_mirrored_world_mirror_everything(renderer) -> No
         cfg,
         np.random.default_rng(0),
         start=start_m,
-        policy=lambda k, s: flip_actions(plan[k]),
+        policy=lambda k, s, d: flip_actions(plan[k]),
     )
     assert len(a) == len(b) and a.collided == b.collided
     for sa, sb in zip(a.states, b.states, strict=True):
@@ -115,3 +115,64 @@ def test_same_seed_same_episode(renderer) -> None:
     assert len(runs[0]) == len(runs[1])
     np.testing.assert_array_equal(np.stack(runs[0].actions), np.stack(runs[1].actions))
     np.testing.assert_array_equal(np.stack(runs[0].depth), np.stack(runs[1].depth))
+
+
+def test_alternatives_are_what_the_robot_would_have_hit(renderer) -> None:
+    from depthkit.episodes.primitives import from_reference
+
+    world = asymmetric_world()
+    plain = CollectConfig(episodes=1, timeout_s=6.0)
+    cfg = CollectConfig(episodes=1, timeout_s=6.0, alternatives=5)
+    start = RobotState(position=np.array([0.0, 0.0, 2.0]))
+    a = fly_episode(world, lambda p: renderer.render(world, p), plain, np.random.default_rng(5), start=start)
+    b = fly_episode(world, lambda p: renderer.render(world, p), cfg, np.random.default_rng(5), start=start)
+    # recording alternatives does not change the flight
+    assert len(a) == len(b) and not a.alt_references
+    np.testing.assert_array_equal(np.stack(a.actions), np.stack(b.actions))
+    assert len(b.alt_references) == len(b) and b.alt_references[0].shape == (5, 4)
+    robot, horizon = Robot(cfg.robot, cfg.timing), cfg.timing.horizon
+    firsts = np.stack(b.alt_first_hit)
+    assert (firsts < horizon).any() and (firsts == horizon).any()  # some hit something, some stay clear
+    for k in (0, len(b) // 2, len(b) - 1):
+        for ref, first in zip(b.alt_references[k], b.alt_first_hit[k], strict=True):
+            s, hit_at = b.states[k], horizon
+            for step in range(horizon):
+                path = robot.act(s, from_reference(ref, s.yaw))
+                pos = np.stack([p.position for p in path[::10]] + [path[-1].position])
+                if collides(world, pos, cfg.robot.radius).any():
+                    hit_at = step
+                    break
+                s = path[-1]
+            assert first == hit_at
+
+
+def test_the_planner_policy_flies_toward_the_goal_through_the_gap(renderer) -> None:
+    from depthkit.navigation.policy import PolicyConfig, planner_policy_factory
+    from tests.navigation.test_harness import gap_world
+
+    world = gap_world()
+    cfg = CollectConfig(episodes=1, timeout_s=14.0, policy="planner")
+    start = RobotState(position=np.array([0.0, -2.0, 1.5]))
+    make = planner_policy_factory(PolicyConfig(explore=0.0, speed=1.5), cfg, 10.0, renderer.intrinsics.fx)
+    rng = np.random.default_rng(0)
+    rec = fly_episode(world, lambda p: renderer.render(world, p), cfg, rng, start=start, policy=make(world, rng))
+    assert rec.end == "timeout" and not any(rec.collided)
+    track = np.stack([s.position for s in rec.states])
+    assert track[-1, 0] > 14.0  # through the wall at x = 10
+    assert np.abs(track[:, 2] - 1.5).max() < 0.5  # holds the height it started at
+    # exploring: whole horizon-long blocks of random primitives, held in the world frame
+    explore = planner_policy_factory(PolicyConfig(explore=1.0), cfg, 10.0, renderer.intrinsics.fx)
+    rng = np.random.default_rng(1)
+    rec = fly_episode(world, lambda p: renderer.render(world, p), cfg, rng, start=start, policy=explore(world, rng))
+    refs = np.stack(rec.references)[: cfg.timing.horizon]
+    np.testing.assert_allclose(refs, np.repeat(refs[:1], len(refs), axis=0), atol=1e-6)
+
+
+def test_bad_policy_settings_are_refused() -> None:
+    from depthkit.episodes.errors import EpisodeError
+    from depthkit.navigation.policy import PolicyConfig
+
+    with pytest.raises(EpisodeError, match="explore"):
+        PolicyConfig(explore=1.5)
+    with pytest.raises(EpisodeError, match="alternatives"):
+        CollectConfig(alternatives=-1)

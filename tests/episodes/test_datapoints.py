@@ -107,3 +107,46 @@ def test_held_primitive_is_a_constant_sequence_in_the_frame_of_its_first_step() 
         s, actions, c, horizon=T, v_max=2.0, rng=np.random.default_rng(0), references=refs, yaws=yaws
     )
     np.testing.assert_allclose(dp.actions[0], np.repeat(a0[None], T, axis=0), atol=1e-6)
+
+
+def test_alternatives_are_constant_sequences_labelled_from_their_first_hit() -> None:
+    from depthkit.episodes.datapoints import alternative_datapoints
+    from depthkit.episodes.primitives import to_reference
+
+    yaws = np.array([0.0, 1.0])
+    refs = np.stack(
+        [[to_reference(np.array([1.0, 0.5, 0.0, 0.2]), y), to_reference(np.array([2.0, 0, 0, 0]), y)] for y in yaws]
+    )
+    first = np.array([[3, 15], [0, 7]], np.int16)
+    dp = alternative_datapoints(np.zeros((2, 6)), yaws, refs, first, horizon=10, episode=4, frames=np.array([7, 8]))
+    assert len(dp) == 4 and dp.frame.tolist() == [7, 7, 8, 8] and (dp.episode == 4).all() and not dp.padded.any()
+    np.testing.assert_allclose(dp.actions[2], np.repeat([[1.0, 0.5, 0.0, 0.2]], 10, axis=0), atol=1e-6)
+    assert dp.labels.sum(axis=1).tolist() == [7, 0, 10, 3]  # 1 from the first colliding step on; clear: all 0
+    assert dp.labels[0, :3].sum() == 0 and dp.labels[0, 3] == 1
+    with pytest.raises(EpisodeError, match="disagree"):
+        alternative_datapoints(np.zeros((2, 6)), yaws, refs, first[:1], horizon=10)
+
+
+def test_build_adds_the_alternatives_of_a_store_and_the_cli_collects_them(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+    from depthkit.episodes.build import build_datapoints
+    from depthkit.store import create_store, open_store
+
+    path = tmp_path / "ep.zarr"
+    create_store(path, height=36, width=64)
+    args = ["episodes", "collect", str(path), "--episodes", "2", "--per-world", "2", "--timeout", "3", "--horizon", "5"]
+    args += ["--alternatives", "3", "--planner", "oracle", "--heading", "30"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    store = open_store(path, mode="a")
+    shard = store.shard(store.shard_ids("episodes")[0], "episodes")
+    assert shard.array("alt_reference").shape == (shard.n_frames, 3, 4)
+    assert shard.extra["config"]["collect"]["policy"].startswith("planner(scorer=oracle")
+    with_alt = build_datapoints(store, name="a")
+    without = build_datapoints(store, name="b", alternatives=False)
+    assert len(with_alt) == len(without) + 3 * shard.n_frames
+    with pytest.raises(EpisodeError, match="horizon of 5"):
+        build_datapoints(store, name="c", horizon=8)
+    assert not (path / "datapoints" / "c").exists()

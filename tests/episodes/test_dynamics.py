@@ -75,3 +75,22 @@ def test_impossible_parameters() -> None:
         Timing(v_max=0)
     with pytest.raises(EpisodeError):
         RobotConfig(radius=-1)
+
+
+def test_batched_rollout_is_the_step_by_step_flight() -> None:
+    from depthkit.episodes.primitives import from_reference, to_reference
+
+    robot = Robot()
+    rng = np.random.default_rng(4)
+    start = RobotState(position=np.array([0.0, 0.0, 2.0]), velocity=np.array([1.2, -0.4, 0.1]), yaw=2.9)
+    refs = np.stack([to_reference(sample_primitive(rng, 2.0), start.yaw) for _ in range(6)])
+    refs[0, 3] = -2.9  # a yaw target across ±π
+    got = robot.rollout_positions(start, refs, 12)
+    assert got.shape == (6, 12, 6, 3)
+    for k in range(6):
+        s = start
+        for step in range(12):
+            path = robot.act(s, from_reference(refs[k], s.yaw))
+            want = np.stack([p.position for p in path[::10]] + [path[-1].position])
+            np.testing.assert_allclose(got[k, step], want, atol=1e-5)
+            s = path[-1]

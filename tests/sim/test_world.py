@@ -135,3 +135,16 @@ def test_world_signed_distance_and_pose_clearance() -> None:
     hops = np.linalg.norm(np.diff(eyes, axis=0), axis=1)
     assert np.all(np.diff(times) > 0) and np.all(hops <= np.diff(times) + 1e-9)  # one flight at 1 m/s
     assert eyes[-1, 0] - eyes[0, 0] > 15  # down the course
+
+
+def test_limited_signed_distance_is_exact_near_and_bounded_far() -> None:
+    world = generate_world(preset_config("dense", seed=3))
+    rng = np.random.default_rng(0)
+    for centre in ([10.0, 0.0, 1.5], [75.0, 4.0, 1.0], [140.0, -6.0, 2.0]):
+        pts = np.asarray(centre) + rng.uniform(-4, 4, (600, 3)) * [1, 1, 0.3]
+        exact = world.signed_distance(pts)
+        limited = world.signed_distance(pts, limit=0.5)
+        near = exact <= 0.5
+        assert near.any() and (~near).any()
+        np.testing.assert_allclose(limited[near], exact[near])
+        assert np.all(limited[~near] >= 0.5)
