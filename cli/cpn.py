@@ -71,6 +71,8 @@ def nav(
     out: Annotated[Path, typer.Option(help="Folder for the table and pictures")] = Path("nav-eval"),
     sensor_noise: Annotated[bool, typer.Option(help="Stereo-like noise on the rendered depth")] = False,
     workers: Annotated[int, typer.Option(help="Runs in parallel processes")] = 1,
+    threshold: Annotated[float, typer.Option(help="Planner: safe when the score is at most this")] = 0.5,
+    neighbours: Annotated[int, typer.Option(help="Planner: yaw neighbours on each side that must be safe too")] = 0,
 ) -> None:
     """Closed-loop flights through fresh worlds: success %, collisions per section (Table II)."""
     from depthkit.errors import InputError
@@ -80,8 +82,10 @@ def nav(
     presets = list(PRESETS) if preset == "all" else [preset]
     if any(p not in PRESETS for p in presets):
         raise InputError(f"--preset must be sparse, medium, dense or all, got {preset!r}")
-    if runs < 1 or distance <= 0 or speed <= 0:
-        raise InputError("--runs, --distance and --speed must be positive")
+    if runs < 1 or distance <= 0 or speed <= 0 or threshold <= 0:
+        raise InputError("--runs, --distance, --speed and --threshold must be positive")
+    if neighbours < 0:
+        raise InputError(f"--neighbours must be 0 or more, got {neighbours}")
     for path in (cpn, vae):
         if path is not None and path != "oracle" and not Path(path).is_file():
             raise InputError(f"{path}: no such checkpoint")
@@ -90,7 +94,7 @@ def nav(
         [method],
         presets,
         runs=runs,
-        config=NavConfig(distance_m=distance, speed=speed),
+        config=NavConfig(distance_m=distance, speed=speed, threshold=threshold, neighbours=neighbours),
         seed=seed,
         out=out,
         sensor_noise=sensor_noise,

@@ -40,6 +40,8 @@ class NavConfig:
     start_y_m: tuple[float, float] = (-15.0, 15.0)
     start_heading_deg: float = 30.0
     section_length_m: float = 50.0
+    threshold: float = 0.5  # the planner's: safe when ĉ^uac is at most this
+    neighbours: int = 0  # the planner's: yaw neighbours on each side that must be safe too
     robot: RobotConfig = field(default_factory=RobotConfig)
     timing: Timing = field(default_factory=Timing)
 
@@ -86,7 +88,9 @@ def fly_course(
     the robot's pose (only geometry oracles may use it) and the depth image just rendered.
     """
     robot = Robot(cfg.robot, cfg.timing)
-    pcfg = planner_config or PlannerConfig(speed=cfg.speed, horizon=cfg.timing.horizon)
+    pcfg = planner_config or PlannerConfig(
+        speed=cfg.speed, horizon=cfg.timing.horizon, threshold=cfg.threshold, neighbours=cfg.neighbours
+    )
     state = start
     goal_x = start.position[0] + cfg.distance_m
     limit_s = cfg.time_factor * cfg.distance_m / max(cfg.speed, 1e-6)

@@ -6,7 +6,11 @@ s = Σ_{t=1..T} e^(−0.04 t) ĉ_t; its UT mean μ and variance σ² give ĉ^uac
 the paper, the safe set is found by thresholding ĉ^uac (at most `threshold`; when nothing
 is that safe, the sequences within `margin` of the lowest), and among the safe sequences
 the one whose velocity is best aligned with the goal direction (largest cosine, in 3-D) is
-chosen; its first action is flown (receding horizon). An absolute threshold matters: the
+chosen; its first action is flown (receding horizon). The planner takes the most
+goal-aligned of the safe sequences, so it sits on the edge of the safe set, where a
+network's errors cost most: with ``neighbours = n`` a primitive counts as safe only when the
+n primitives on either side of it in yaw are safe too (a margin around obstacles; when that
+leaves nothing, the plain safe set is used). An absolute threshold matters: the
 collision data make climbing look a little safer than level flight everywhere (the ground
 is below, the sky is empty), and a set relative to the lowest score would keep only the
 climbing primitives. When even the best sequence scores above `dead_end` times the
@@ -25,7 +29,7 @@ import torch
 from depthkit.episodes.primitives import PrimitiveLibrary
 from depthkit.planning.unscented import default_covariance, sigma_points
 
-__all__ = ["Decision", "Planner", "PlannerConfig", "cpn_scorer", "select", "uac_scores"]
+__all__ = ["Decision", "Planner", "PlannerConfig", "cpn_scorer", "erode_yaw", "select", "uac_scores"]
 
 # scorer(states (S, 6), sequences (N, T, 4)) -> collision probabilities (S, N, T)
 Scorer = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -39,6 +43,7 @@ class PlannerConfig:
     k: float = 0.05
     threshold: float = 0.5  # safe: ĉ^uac at most this (about one certain collision late in the horizon)
     margin: float = 0.15  # when nothing is safe: within this of the lowest ĉ^uac
+    neighbours: int = 0  # yaw neighbours on each side that must be safe too
     dead_end: float = 0.5  # fraction of the largest possible score
     turn_in_place: float = np.radians(30.0)
     sigma_v: float = 0.2
@@ -69,6 +74,20 @@ def _angle(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def erode_yaw(safe: np.ndarray, n_yaw: int, neighbours: int) -> np.ndarray:
+    """`safe` (elevation-major, `n_yaw` per row) where the `neighbours` on either side are safe too.
+
+    Beyond the library's edges nothing is known, so those do not count against a primitive.
+    """
+    if neighbours <= 0:
+        return safe
+    grid = np.pad(safe.reshape(-1, n_yaw), ((0, 0), (neighbours, neighbours)), constant_values=True)
+    out = np.ones((grid.shape[0], n_yaw), bool)
+    for d in range(2 * neighbours + 1):
+        out &= grid[:, d : d + n_yaw]
+    return out.ravel()
+
+
 def select(
     uac: np.ndarray,
     yaw: np.ndarray,
@@ -77,13 +96,19 @@ def select(
     goal_elevation: float,
     threshold: float,
     margin: float = 0.0,
+    neighbours: int = 0,
+    n_yaw: int = 1,
 ) -> int:
     """Index of the safe sequence whose direction is closest to the goal's (lowest ĉ^uac on ties).
 
-    Safe: ĉ^uac at most `threshold`, or, when none is, within `margin` of the lowest.
+    Safe: ĉ^uac at most `threshold` (and, with `neighbours`, so are that many yaw neighbours
+    on each side in rows of `n_yaw`), or, when none is, within `margin` of the lowest.
     Directions are (yaw, elevation) in the vehicle frame.
     """
-    safe = np.flatnonzero(uac <= threshold)
+    below = uac <= threshold
+    safe = np.flatnonzero(erode_yaw(below, n_yaw, neighbours))
+    if not safe.size:
+        safe = np.flatnonzero(below)
     if not safe.size:
         safe = np.flatnonzero(uac <= uac.min() + margin)
     cos = np.cos(elevation[safe]) * np.cos(goal_elevation) * np.cos(yaw[safe] - goal_yaw) + np.sin(
@@ -118,7 +143,9 @@ class Planner:
             turn = c.turn_in_place if goal_yaw >= 0 else -c.turn_in_place
             return Decision(np.array([0.0, 0.0, 0.0, turn], np.float32), -1, uac, True)
         prim_yaw, prim_elev = c.library.angles(pitch)
-        idx = select(uac, prim_yaw, prim_elev + pitch, goal_yaw, goal_elev, c.threshold, c.margin)
+        idx = select(
+            uac, prim_yaw, prim_elev + pitch, goal_yaw, goal_elev, c.threshold, c.margin, c.neighbours, c.library.n_yaw
+        )
         return Decision(seqs[idx, 0].copy(), idx, uac, False)
 
 

@@ -29,8 +29,8 @@ def renderer():
     r.close()
 
 
-def run(world, scorer_kind, renderer):
-    cfg = NavConfig(distance_m=20.0, speed=1.5)
+def run(world, scorer_kind, renderer, neighbours=0):
+    cfg = NavConfig(distance_m=20.0, speed=1.5, neighbours=neighbours)
     start = RobotState(position=np.array([0.0, -2.0, 1.5]))
 
     def make(pose, depth):
@@ -47,6 +47,13 @@ def test_oracle_scorer_finds_the_gap(renderer) -> None:
     crossing = result.trajectory[np.argmin(np.abs(result.trajectory[:, 0] - 10.15))]
     assert 0.8 < crossing[1] < 3.2  # went through the gap
     assert result.path_length_m > 20.0 and result.decisions > 0 and result.mean_speed > 0.5
+
+
+def test_a_margin_around_obstacles_still_finds_the_gap(renderer) -> None:
+    result = run(gap_world(), "oracle", renderer, neighbours=2)
+    assert result.success
+    crossing = result.trajectory[np.argmin(np.abs(result.trajectory[:, 0] - 10.15))]
+    assert 0.8 < crossing[1] < 3.2
 
 
 def test_scorer_ignoring_obstacles_hits_the_wall(renderer) -> None:

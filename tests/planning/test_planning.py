@@ -92,3 +92,22 @@ def test_cpn_scorer_is_one_batch_matching_per_sequence_calls() -> None:
     with torch.no_grad():
         direct = torch.sigmoid(model(latent[None], torch.from_numpy(states[4:5]), torch.from_numpy(seqs[100:101])))
     np.testing.assert_allclose(probs[4, 100], direct[0].numpy(), atol=1e-5)
+
+
+def test_neighbours_keep_the_choice_away_from_the_edge_of_the_safe_set() -> None:
+    from depthkit.planning.planner import erode_yaw
+
+    safe = np.array([[1, 1, 0, 1, 1, 1, 1], [0, 1, 1, 1, 1, 1, 0]], bool).ravel()
+    np.testing.assert_array_equal(erode_yaw(safe, 7, 0), safe)
+    want = np.array(
+        [[1, 0, 0, 0, 1, 1, 1], [0, 0, 1, 1, 1, 0, 0]], bool
+    ).ravel()  # the edges of the library count as safe
+    np.testing.assert_array_equal(erode_yaw(safe, 7, 1), want)
+    # one row of 7 yaw angles, an obstacle at index 2: straight ahead (3) is safe but next to it
+    yaw = np.linspace(-0.6, 0.6, 7)
+    uac = np.where(np.arange(7) == 2, 5.0, 0.0)
+    assert select(uac, yaw, np.zeros(7), 0.0, 0.0, threshold=0.5) == 3
+    assert select(uac, yaw, np.zeros(7), 0.0, 0.0, threshold=0.5, neighbours=1, n_yaw=7) == 4
+    # nothing survives the margin: the plain safe set is used
+    blocked = np.array([0.0, 5.0, 0.0, 5.0, 0.0, 5.0, 0.0])
+    assert select(blocked, yaw, np.zeros(7), 0.0, 0.0, threshold=0.5, neighbours=1, n_yaw=7) in (2, 4)
