@@ -14,7 +14,7 @@ meets in flight; `--alternatives K` records K counterfactual primitives per step
 
 Usage: python bench/table2.py --vae bench/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
        [--presets dense] [--pad hold|random] [--fly-only] [--fly-blind]
-       [--planner oracle --explore 0.3 --heading 30] [--alternatives 4]
+       [--planner oracle --explore 0.3 --heading 30] [--alternatives 4] [--threshold 0.15 --neighbours 2]
 """
 
 from __future__ import annotations
@@ -55,6 +55,8 @@ def main() -> None:
     ap.add_argument("--heading", type=float, default=180.0, help="start heading within ± degrees of +x")
     ap.add_argument("--alternatives", type=int, default=0, help="counterfactual primitives recorded per step")
     ap.add_argument("--skip-blind", action="store_true", help="do not train the blind CPN")
+    ap.add_argument("--threshold", type=float, default=0.5, help="planner: safe when the score is at most this")
+    ap.add_argument("--neighbours", type=int, default=0, help="planner: yaw neighbours that must be safe too")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -139,7 +141,9 @@ def fly(args: argparse.Namespace, out: Path, t0: float) -> None:
         methods,
         ["sparse", "medium", "dense"],
         runs=args.runs,
-        config=NavConfig(distance_m=args.distance, speed=args.speed),
+        config=NavConfig(
+            distance_m=args.distance, speed=args.speed, threshold=args.threshold, neighbours=args.neighbours
+        ),
         out=out / args.nav_out,
         workers=args.workers,
     )

@@ -3,7 +3,9 @@
 A RealSense-style recording and an NYU-format file are written, then ingested with
 simulated worlds into one store; thin obstacles are labeled, a split made and exported; a
 seVAE and its vanilla twin are trained briefly and compared with the FFT baseline; collision
-episodes are flown, a CPN trained on them, and one closed-loop flight made with it. Every
+episodes are flown (by the planner with the geometry oracle, random primitives mixed in, and
+counterfactual alternatives at every step), a CPN trained on them, and one closed-loop
+flight made with it. Every
 step writes what a person would look at.
 """
 
@@ -14,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["DemoSize", "run_demo"]
+
+NAV_SPEED = 1.5  # m/s: the speed episodes are collected at and the flight is flown at
 
 
 @dataclass(frozen=True)
@@ -40,11 +44,13 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     from depthkit.episodes.collect import CollectConfig, collect_episodes
     from depthkit.episodes.plot import plot_episode
     from depthkit.eval import evaluate_recon
+    from depthkit.geometry import Intrinsics
     from depthkit.ingest.nyu import ingest_nyu, write_demo_mat
     from depthkit.ingest.ros import ingest_many, write_demo_recording
     from depthkit.ingest.sim import ingest_sim
     from depthkit.label.auto import label_auto, propose
     from depthkit.navigation.evaluate import Method, evaluate_nav
+    from depthkit.navigation.policy import PolicyConfig, planner_policy_factory
     from depthkit.navigation.run import NavConfig
     from depthkit.preview import preview
     from depthkit.store import create_store
@@ -111,11 +117,19 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
 
     say("5/7 collision episodes in a dense world")
     episodes = create_store(out / "episodes.zarr", exist_ok=True)
+    policy = PolicyConfig(explore=0.3, speed=NAV_SPEED)
+    collect_cfg = CollectConfig(
+        preset="dense",
+        episodes=n.episodes,
+        episodes_per_world=n.episodes,
+        timeout_s=n.episode_timeout_s,
+        heading_deg=30.0,
+        alternatives=4,
+        policy=policy.describe(),
+    )
+    fx = Intrinsics.from_fov(episodes.meta.width, episodes.meta.height, collect_cfg.hfov_deg).fx
     collect_episodes(
-        episodes,
-        CollectConfig(
-            preset="dense", episodes=n.episodes, episodes_per_world=n.episodes, timeout_s=n.episode_timeout_s
-        ),
+        episodes, collect_cfg, policy=planner_policy_factory(policy, collect_cfg, episodes.meta.max_depth_m, fx)
     )
     build_datapoints(episodes, flip=True, balance_ratio=0.3)
     stats = episode_stats(episodes)
@@ -144,7 +158,7 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
         [Method("seVAE-CPN", str(cpn_run / "best.pt"), str(runs["sevae"]))],
         ["sparse"],
         runs=1,
-        config=NavConfig(distance_m=n.nav_distance_m),
+        config=NavConfig(distance_m=n.nav_distance_m, speed=NAV_SPEED, threshold=0.15, neighbours=2),
         out=out / "nav",
     )
     made["nav"] = out / "nav"
