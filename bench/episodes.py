@@ -1,5 +1,9 @@
 """Collision-episode collection speed: steps/s and where the time goes; datapoints built/s.
 
+Also the two costs of planner-driven collection with alternatives: one geometry-oracle
+query (256 primitives x 45 points) with exact signed distances vs those limited to the
+collision radius (far primitives culled), and K alternatives flown and checked per step.
+
 Usage: python bench/episodes.py [--steps 300] [--preset dense]
 """
 
@@ -7,17 +11,18 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 
-from depthkit.episodes.collect import CollectConfig, collides
+from depthkit.episodes.collect import CollectConfig, alternatives, collides
 from depthkit.episodes.datapoints import episode_datapoints
 from depthkit.episodes.dynamics import Robot, RobotState
-from depthkit.episodes.primitives import from_reference, sample_primitive, to_reference
+from depthkit.episodes.primitives import PrimitiveLibrary, from_reference, sample_primitive, to_reference
 from depthkit.geometry import Intrinsics
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.render import Renderer
-from depthkit.sim.world import generate_world, preset_config
+from depthkit.sim.world import World, generate_world, preset_config
 
 
 def main() -> None:
@@ -72,6 +77,36 @@ def main() -> None:
     dt = time.perf_counter() - t
     print(f"datapoints built: {len(dp) / dt:.0f}/s ({len(dp)} from one {r}-step episode)")
     renderer.close()
+    oracle_and_alternatives(world, cfg, robot, rng)
+
+
+def oracle_and_alternatives(world: World, cfg: CollectConfig, robot: Robot, rng: np.random.Generator) -> None:
+    lib = PrimitiveLibrary()
+    seqs = lib.sequences(1.5, cfg.timing.horizon)
+    starts = [np.array([5.0 + rng.uniform(0, 140), rng.uniform(-20, 20), 1.5]) for _ in range(10)]
+    times = (np.arange(1, cfg.timing.horizon * 3 + 1) / 3) * cfg.timing.action_dt
+    clouds = [p + seqs[:, 0, None, :3] * times[None, :, None] for p in starts]  # (256, 45, 3) each
+    exact = limited = 0.0
+    for pts in clouds:
+        flat = pts.reshape(-1, 3)
+        t = time.perf_counter()
+        a = world.signed_distance(flat) <= cfg.robot.radius
+        exact += time.perf_counter() - t
+        t = time.perf_counter()
+        b = collides(world, flat, cfg.robot.radius)
+        limited += time.perf_counter() - t
+        assert np.array_equal(a | (flat[:, 2] <= cfg.robot.radius), b)
+    n = len(clouds)
+    print(
+        f"oracle query ({seqs.shape[0]} x 45 points): exact {exact / n * 1e3:.1f} ms, "
+        f"limited to the radius {limited / n * 1e3:.1f} ms ({exact / limited:.1f}x), same answers"
+    )
+    for k in (4, 16):
+        alt = replace(cfg, alternatives=k)
+        t = time.perf_counter()
+        for p in starts:
+            alternatives(world, robot, RobotState(position=p, velocity=np.array([1.5, 0.0, 0.0])), alt, rng)
+        print(f"alternatives: K = {k} flown and checked in {(time.perf_counter() - t) / n * 1e3:.1f} ms per step")
 
 
 if __name__ == "__main__":

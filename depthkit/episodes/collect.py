@@ -38,7 +38,16 @@ from depthkit.store import ShardWriter, Source
 from depthkit.store import format as fmt
 from depthkit.store.store import Store
 
-__all__ = ["CollectConfig", "EpisodeRecord", "Policy", "PolicyFactory", "collect_episodes", "collides", "fly_episode"]
+__all__ = [
+    "CollectConfig",
+    "EpisodeRecord",
+    "Policy",
+    "PolicyFactory",
+    "alternatives",
+    "collect_episodes",
+    "collides",
+    "fly_episode",
+]
 
 # policy(step, state, depth just rendered) -> the action to fly (vehicle frame)
 Policy = Callable[[int, RobotState, np.ndarray], np.ndarray]
