@@ -21,6 +21,7 @@ from depthkit.episodes.collect import CollectConfig, Policy, PolicyFactory
 from depthkit.episodes.dynamics import RobotState
 from depthkit.episodes.errors import EpisodeError
 from depthkit.episodes.primitives import from_reference, sample_primitive, to_reference
+from depthkit.navigation.run import toward_height
 from depthkit.planning.planner import Planner, PlannerConfig
 from depthkit.sim.world import World
 
@@ -72,10 +73,8 @@ def planner_policy(
         def pose(s: RobotState = state) -> tuple[np.ndarray, float]:
             return s.position.copy(), s.yaw
 
-        goal = np.array([cfg.altitude_lookahead_m, 0.0, held["height"] - state.position[2]])
-        decision = Planner(make_scorer(pose, depth), pcfg).decide(
-            state.partial(), goal / np.linalg.norm(goal), state.yaw
-        )
+        goal = toward_height(float(state.position[2]), held["height"], cfg.altitude_lookahead_m)
+        decision = Planner(make_scorer(pose, depth), pcfg).decide(state.partial(), goal, state.yaw)
         return decision.action
 
     return policy

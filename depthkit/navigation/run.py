@@ -25,7 +25,7 @@ from depthkit.planning.planner import Planner, PlannerConfig
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.world import World
 
-__all__ = ["SECTION_NAMES", "NavConfig", "RunResult", "fly_course", "goal_direction"]
+__all__ = ["SECTION_NAMES", "NavConfig", "RunResult", "fly_course", "goal_direction", "toward_height"]
 
 SECTION_NAMES = ("large", "mixed", "thin")
 
@@ -70,7 +70,12 @@ class RunResult:
 
 def goal_direction(z: float, cfg: NavConfig) -> np.ndarray:
     """+x, tilted up or down toward the course's flight height."""
-    d = np.array([cfg.altitude_lookahead_m, 0.0, cfg.height_m - z])
+    return toward_height(z, cfg.height_m, cfg.altitude_lookahead_m)
+
+
+def toward_height(z: float, height_m: float, lookahead_m: float) -> np.ndarray:
+    """The unit vector along +x that regains `height_m` from `z` over `lookahead_m`."""
+    d = np.array([lookahead_m, 0.0, height_m - z])
     return d / np.linalg.norm(d)
 
 
