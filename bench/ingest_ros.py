@@ -7,7 +7,18 @@ noise, holes, thin rods), then prints frames/s of:
   ingest: `depthkit.ingest.ros.ingest_recording` end to end (hashing, decoding, fitting to
       270x480, writing), with its ratio to the slower of (a) and (b). Target: >= 0.8.
 
-Usage: python bench/ingest_ros.py [--frames 600] [--unique 60]
+Memory (`--memory`): peak resident memory of a whole ingest (a child process each) of a
+640x480 depth (raw 16UC1) + colour (JPEG) recording of 500 and of 5,000 frames.
+Memory must not grow with the recording: target, the larger within 1.2x of the smaller.
+
+Aligned colour (`--aligned`): the same three figures for a 1280x720 16UC1 depth + 1920x1080
+rgb8 colour recording with camera_info and /tf_static, ingested with colour registered into
+the depth frame (`--align-color`); (a) reads and deserializes depth and colour, (b) writes
+depth and colour at store size; (c), for reference, hashes the recording (sha256, the
+source identity, computed beside decoding and writing).
+
+Usage: python bench/ingest_ros.py [--frames 600] [--unique 60] [--memory [--sizes 500,5000]]
+       python bench/ingest_ros.py --aligned 120 [--unique 10]
 """
 
 from __future__ import annotations
@@ -27,11 +38,179 @@ from depthkit.store import ShardWriter, Source, create_store
 from depthkit.synthetic import synthetic_frames
 
 
+def _vga_colour_bag(path: Path, n: int, unique: int) -> Path:
+    """A realsense-ros style ROS1 bag: VGA raw 16UC1 depth + JPEG colour, `unique` scenes cycled."""
+    from rosbags.rosbag1 import Writer as Writer1
+
+    from depthkit.ingest.ros import encode as enc
+
+    h, w = 480, 640
+    fx = w / (2 * np.tan(np.radians(87) / 2))
+    ts = enc.typestore_for(1)
+    scenes = synthetic_frames(unique, h, w, seed=7)
+    depth = [np.round(f.depth_m * 1000).astype(np.uint16) for f in scenes]
+    colour = [
+        enc.encode_compressed_color(np.stack([np.clip(255 - f.depth_m * 25, 0, 255).astype(np.uint8)] * 3, -1))
+        for f in scenes
+    ]
+    image, compressed, info_t = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo"
+    start, period = 1_700_000_000_000_000_000, round(1e9 / 30)
+    with Writer1(path) as bag:
+        info = bag.add_connection("/camera/depth/camera_info", info_t, typestore=ts)
+        msg = enc.camera_info_msg(ts, 1, start, w, h, (fx, fx, (w - 1) / 2, (h - 1) / 2))
+        bag.write(info, start, bytes(ts.serialize_ros1(msg, info_t)))
+        dconn = bag.add_connection("/camera/depth/image_rect_raw", image, typestore=ts)
+        cconn = bag.add_connection("/camera/color/image_raw/compressed", compressed, typestore=ts)
+        for i in range(n):
+            t = start + (i + 1) * period
+            dmsg = enc.image_msg(ts, 1, t, depth[i % unique], "16UC1")
+            bag.write(dconn, t, bytes(ts.serialize_ros1(dmsg, image)))
+            cmsg = enc.compressed_msg(ts, 1, t, *colour[i % unique])
+            bag.write(cconn, t, bytes(ts.serialize_ros1(cmsg, compressed)))
+    return path
+
+
+def _rss_child(bag: Path) -> None:
+    """Ingest `bag` into a fresh store; print frames, seconds and peak RSS (MB) as one line."""
+    import resource
+
+    tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-rss-"))
+    try:
+        t = time.perf_counter()
+        result = ingest_recording(create_store(tmp / "s.zarr"), bag)
+        dt = time.perf_counter() - t
+        print(result.n_frames, dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def memory(sizes: list[int], unique: int) -> None:
+    import subprocess
+    import sys
+
+    tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-mem-"))
+    try:
+        peaks = []
+        for n in sizes:
+            bag = _vga_colour_bag(tmp / f"vga_{n}.bag", n, unique)
+            out = subprocess.run(
+                [sys.executable, __file__, "--rss-child", str(bag)], check=True, capture_output=True, text=True
+            ).stdout.split()
+            frames, seconds, peak = int(out[0]), float(out[1]), float(out[2])
+            peaks.append(peak)
+            size = bag.stat().st_size / 1e6
+            print(
+                f"{frames:6d} frames 640x480 depth+colour ({size:5.0f} MB bag): peak RSS {peak:7.0f} MB, "
+                f"{frames / seconds:5.0f} frames/s"
+            )
+            bag.unlink()
+        print(f"peak RSS {sizes[-1]} / {sizes[0]} frames: {peaks[-1] / peaks[0]:.2f}x (target <= 1.20)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def aligned(n: int, unique: int) -> None:
+    """Throughput of a 720p depth + 1080p colour ingest with colour aligned to depth."""
+    import cv2
+
+    from depthkit.ingest.ros import IngestOptions
+
+    (h, w), (ch, cw) = (720, 1280), (1080, 1920)
+    fx, cfx = w / (2 * np.tan(np.radians(87) / 2)), cw / (2 * np.tan(np.radians(69) / 2))
+    tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-ros-aligned-"))
+    try:
+        scenes = synthetic_frames(min(unique, n), h, w, seed=7)
+        depth_u = [np.round(f.depth_m * 1000).astype(np.uint16) for f in scenes]
+        colour_u = []
+        for f in scenes:
+            shade = cv2.resize(np.clip(255 - f.depth_m * 25, 0, 255).astype(np.uint8), (cw, ch))
+            colour_u.append(np.stack([shade, shade // 2 + 60, 255 - shade], axis=-1))
+        t = time.perf_counter()
+        bag = write_recording(
+            tmp / "aligned.bag",
+            [depth_u[i % len(depth_u)] for i in range(n)],
+            intrinsics=(fx, fx, (w - 1) / 2, (h - 1) / 2),
+            color=[colour_u[i % len(colour_u)] for i in range(n)],
+            color_intrinsics=(cfx, cfx, (cw - 1) / 2, (ch - 1) / 2),
+            depth_to_color=(np.eye(3), np.array([0.015, 0.0, 0.0])),
+        )
+        size_mb = bag.stat().st_size / 1e6
+        print(
+            f"{n} frames {w}x{h} 16UC1 + {cw}x{ch} rgb8, ROS1 bag of {size_mb:.0f} MB "
+            f"written in {time.perf_counter() - t:.1f} s"
+        )
+
+        t = time.perf_counter()
+        count = 0
+        with AnyReader([bag]) as reader:
+            topics = ("/camera/depth/image_rect_raw", "/camera/color/image_raw")
+            conns = [c for c in reader.connections if c.topic in topics]
+            for conn, _, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                count += int(msg.height > 0)  # type: ignore[attr-defined]
+        t_read = time.perf_counter() - t
+        assert count == 2 * n
+
+        store = create_store(tmp / "write.zarr")
+        hw = (store.meta.height, store.meta.width)
+        fitted = [fit_depth(u, hw).astype(np.float32) * np.float32(0.001) for u in depth_u]
+        small = [np.ascontiguousarray(cv2.resize(c, (hw[1], hw[0]), interpolation=cv2.INTER_NEAREST)) for c in colour_u]
+        t = time.perf_counter()
+        with ShardWriter(
+            store,
+            "bench",
+            source=Source("ros", "bench", "0" * 64),
+            sequence="bench",
+            intrinsics=Intrinsics.from_fov(hw[1], hw[0], 87),
+            with_color=True,
+        ) as writer:
+            for i in range(n):
+                writer.append(fitted[i % len(fitted)], timestamp_ns=i, color=small[i % len(small)])
+            writer.commit()
+        t_write = time.perf_counter() - t
+
+        from depthkit.ingest.common import file_sha256
+
+        t = time.perf_counter()
+        file_sha256(bag)
+        t_hash = time.perf_counter() - t
+
+        store = create_store(tmp / "ingest.zarr")
+        t = time.perf_counter()
+        result = ingest_recording(store, bag, IngestOptions(align_color=True))
+        t_ingest = time.perf_counter() - t
+        assert result.n_frames == n and store.shard(result.shard_id).extra["color_aligned"]
+
+        fps_read, fps_write, fps_ingest = n / t_read, n / t_write, n / t_ingest
+        slower = min(fps_read, fps_write)
+        print(f"(a) rosbags read+deserialize depth+colour : {fps_read:8.0f} frames/s")
+        print(f"(b) store write depth+colour (270x480)    : {fps_write:8.0f} frames/s")
+        print(f"(c) sha256 of the recording               : {n / t_hash:8.0f} frames/s")
+        print(
+            f"    ingest --align-color end to end       : {fps_ingest:8.0f} frames/s "
+            f"= {fps_ingest / slower:.2f}x the slower stage (target >= 0.80)"
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--unique", type=int, default=60, help="distinct synthetic frames, cycled")
+    ap.add_argument("--memory", action="store_true", help="peak RSS for two recording lengths instead")
+    ap.add_argument("--sizes", default="500,5000", help="recording lengths for --memory")
+    ap.add_argument("--rss-child", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--aligned", type=int, metavar="FRAMES", help="720p depth + 1080p colour with --align-color instead"
+    )
     args = ap.parse_args()
+    if args.aligned:
+        return aligned(args.aligned, min(args.unique, 10))
+    if args.rss_child:
+        return _rss_child(args.rss_child)
+    if args.memory:
+        return memory([int(v) for v in args.sizes.split(",")], args.unique)
     n, h, w = args.frames, 480, 848
     tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-ros-"))
     try:

@@ -1,4 +1,5 @@
-"""seVAE training throughput from the store vs from memory, and encoder latency at batch 1.
+"""seVAE training throughput from the store vs from memory, encoder latency at batch 1, and
+the same training step in fp32 and bf16 at two sizes.
 
 Builds a store of --frames synthetic frames (thin rods, holes) at --height x --width, then
 trains the same seVAE for --steps batches twice, in alternating rounds: fed by the store loaders (`make_loader`,
@@ -8,7 +9,17 @@ same frames, random batches). The ratio store / memory is the share of time the 
 not wait for data (target >= 0.95). Encoder latency is the median of --repeats forward
 passes at batch 1. Runs on CUDA when available.
 
+`--part precision` (also part of the default `all`) trains three copies of one seVAE from the
+same initial weights on the same in-memory batches, in interleaved rounds, at each of
+`--precision-sizes`: fp32 in the default memory layout (the path before `--precision`),
+fp32 channels-last, and bf16 autocast channels-last (what `--precision bf16` runs). It
+prints frames/s side by side and, after the same number of steps, each copy's validation
+loss (fp32 evaluation on held-out frames). Whether bf16 can pay depends on bf16 matrix
+units (AMX, AVX512-BF16): the script prints whether this CPU has them and the load average,
+since other work on the machine slows every figure.
+
 Usage: python bench/sevae.py [--frames 512] [--height 135 --width 240] [--batch 32] [--steps 40] [--workers 2]
+       python bench/sevae.py --part precision [--precision-sizes 135x240,270x480] [--precision-batch 8]
 """
 
 from __future__ import annotations
@@ -22,11 +33,15 @@ from pathlib import Path
 
 os.environ.setdefault("DEPTHKIT_QUIET", "1")
 
+import numpy as np
 import torch
 
 from depthkit.data import StoreDataset, make_loader, make_split
+from depthkit.data.normalize import normalize_depth
 from depthkit.geometry import Intrinsics
+from depthkit.label import thin_weights
 from depthkit.models import SeVAE, sevae_loss
+from depthkit.models.precision import autocast, bf16_supported, channels_last, to_layout
 from depthkit.store import ShardWriter, Source, create_store
 from depthkit.synthetic import synthetic_frames
 from depthkit.train.data import prepare_batch
@@ -105,6 +120,96 @@ def memory_batches(data: dict[str, torch.Tensor], batch: int, seed: int = 0) -> 
         yield {k: v[idx] for k, v in data.items()}
 
 
+PRECISION_PATHS = (("fp32", False, "fp32"), ("fp32 channels-last", True, "fp32"), ("bf16 channels-last", True, "bf16"))
+
+
+class PrecisionTrainer:
+    """One seVAE copy trained at one precision and layout; `run` times `steps` steps."""
+
+    def __init__(self, size: tuple[int, int], device: torch.device, layout: bool, precision: str) -> None:
+        torch.manual_seed(0)
+        self.model = SeVAE(*size).to(device)
+        if layout:
+            channels_last(self.model)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-3)
+        self.layout, self.precision, self.device = layout, precision, device
+        self.frames, self.seconds = 0, 0.0
+
+    def step(self, x: torch.Tensor, valid: torch.Tensor, weight: torch.Tensor) -> None:
+        with autocast(self.precision, self.device):
+            logits, mu, logvar = self.model(to_layout(x) if self.layout else x)
+        loss = sevae_loss(logits.float(), x, valid, weight, mu.float(), logvar.float()).total
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+
+    def run(self, batches: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]], timed: bool = True) -> None:
+        sync(self.device)
+        t = time.perf_counter()
+        for b in batches:
+            self.step(*b)
+        sync(self.device)
+        if timed:
+            self.seconds += time.perf_counter() - t
+            self.frames += sum(len(b[0]) for b in batches)
+
+    def val_loss(self, batches: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]) -> float:
+        self.model.eval()
+        total, n = 0.0, 0
+        with torch.no_grad():
+            for x, valid, weight in batches:
+                logits, mu, logvar = self.model(x)
+                total += float(sevae_loss(logits, x, valid, weight, mu, logvar).total) * len(x)
+                n += len(x)
+        self.model.train()
+        return total / n
+
+
+def precision_batches(
+    batch: int, n: int, size: tuple[int, int], device: torch.device
+) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """`n` batches of synthetic frames (rods, holes) as training sees them: depth in [0, 1], valid, ν."""
+    out = []
+    for k in range(n):
+        frames = synthetic_frames(batch, *size, seed=100 + k)
+        depth_m = np.stack([f.depth_m for f in frames])
+        valid = (depth_m > 0) & (depth_m <= 10.0)
+        units = np.where(valid, np.round(depth_m * 1000), 0).astype(np.uint16)
+        x = torch.from_numpy(normalize_depth(units, valid, 0.001, 10.0))[:, None]
+        nu = torch.from_numpy(thin_weights(np.stack([f.instances for f in frames]), [f.thin_ids for f in frames]))
+        out.append((x.to(device), torch.from_numpy(valid)[:, None].to(device), nu[:, None].to(device)))
+    return out
+
+
+def precision_part(args: argparse.Namespace, device: torch.device) -> None:
+    """fp32 vs bf16 training steps at each size, interleaved, and the validation loss after them."""
+    print(
+        f"precision: bf16 matrix units on {device}: {'yes' if bf16_supported(device) else 'no'}; "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores at the start"
+    )
+    for text in args.precision_sizes.split(","):
+        h, w = (int(v) for v in text.lower().split("x"))
+        size = (h, w)
+        data = precision_batches(args.precision_batch, 4, size, device)
+        train, val = data[:-1], data[-1:]
+        trainers = [PrecisionTrainer(size, device, layout, prec) for _, layout, prec in PRECISION_PATHS]
+        for t_ in trainers:
+            t_.run(train[:1], timed=False)  # warm-up: kernels, allocator
+        for r in range(args.precision_rounds):
+            for t_ in trainers:
+                t_.run([train[(r * args.precision_steps + k) % len(train)] for k in range(args.precision_steps)])
+        steps = 1 + args.precision_rounds * args.precision_steps
+        print(
+            f"  {h}x{w}, batch {args.precision_batch}, {args.precision_rounds} interleaved rounds x "
+            f"{args.precision_steps} steps; validation loss after {steps} steps on the same batches"
+        )
+        base = trainers[0].frames / trainers[0].seconds
+        for (name, _, _), t_ in zip(PRECISION_PATHS, trainers, strict=True):
+            rate = t_.frames / t_.seconds
+            print(f"    {name:20s} {rate:8.2f} frames/s  x{rate / base:4.2f}   val loss {t_.val_loss(val):10.2f}")
+    print(f"  load average {os.getloadavg()[0]:.2f} at the end")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=512)
@@ -116,10 +221,23 @@ def main() -> None:
     ap.add_argument("--backend", choices=["thread", "process"], default="process")
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--rounds", type=int, default=4, help="memory and store steps alternate in this many rounds")
+    ap.add_argument("--part", choices=["all", "loader", "precision"], default="all")
+    ap.add_argument("--precision-sizes", default="135x240,270x480")
+    ap.add_argument("--precision-batch", type=int, default=8)
+    ap.add_argument("--precision-steps", type=int, default=2, help="steps per round and path")
+    ap.add_argument("--precision-rounds", type=int, default=3)
     args = ap.parse_args()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
+    if args.part in ("all", "loader"):
+        loader_part(args, device)
+    if args.part in ("all", "precision"):
+        precision_part(args, device)
+
+
+def loader_part(args: argparse.Namespace, device: torch.device) -> None:
+    """Store-fed vs memory-fed training steps and the encoder's latency."""
     size = (args.height, args.width)
     tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-sevae-"))
     t = time.perf_counter()

@@ -7,7 +7,9 @@ Prints, from one run on the same realistic frames (smooth surfaces, noise, holes
     shuffled within each shard, decoded one by one as the loader does), by one and by two
     threads, and frame-by-frame at random through zarr, vs a memory-mapped .npy;
   - the candidate codecs the store's default was chosen from: write speed, ratio and
-    decode speed (the ceiling of any shard-aware read with that codec).
+    decode speed (the ceiling of any shard-aware read with that codec);
+  - what format 2's CRC32C on every chunk costs: the same writer and block reader with
+    format 1's chain (zstd 1 alone) and format 2's (zstd 1 + crc32c), best of 3 each.
 
 Usage: python bench/store.py [--frames 512]
 """
@@ -21,14 +23,16 @@ import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
 import zarr
-from zarr.codecs import BloscCodec, ZstdCodec
+from zarr.codecs import BloscCodec, Crc32cCodec, ZstdCodec
 
 from depthkit.geometry import Intrinsics
 from depthkit.store import ShardWriter, Source, create_store, open_store, quantize_depth
+from depthkit.store import writer as writer_module
 from depthkit.store.blocks import read_encoded_block, write_block
 from depthkit.synthetic import synthetic_frames
 
@@ -99,7 +103,7 @@ def main() -> None:
 
     ro = open_store(tmp / "s.zarr")
     shard = ro.shard("bench")
-    arr = shard.array("depth")
+    depth_arr = shard.array("depth")
 
     def shard_aware(blocks: list[int], seed: int) -> int:
         """Blocks in the given order, frames shuffled within each, decoded one by one."""
@@ -124,7 +128,7 @@ def main() -> None:
     m = min(n, 128)
     t = time.perf_counter()
     for i in order[:m]:
-        acc += int(np.asarray(arr[int(i)])[0, 0])
+        acc += int(np.asarray(depth_arr[int(i)])[0, 0])
     t_rand = (time.perf_counter() - t) * n / m
 
     print("\nshuffled depth reads                   frames/s   vs .npy mmap")
@@ -135,8 +139,9 @@ def main() -> None:
 
     # --- codec candidates -----------------------------------------------------------------
     print("\ncodec candidates for depth (one frame per chunk, 64 per shard)   write f/s   ratio   decode f/s")
-    candidates = {
-        "zstd 1 (default)": ZstdCodec(level=1),
+    candidates: dict[str, Any] = {
+        "zstd 1 + crc32c (default, format 2)": (ZstdCodec(level=1), Crc32cCodec()),
+        "zstd 1 (format 1)": ZstdCodec(level=1),
         "zstd 3": ZstdCodec(level=3),
         "blosc lz4 bitshuffle": BloscCodec(cname="lz4", clevel=5, shuffle="bitshuffle"),
         "blosc zstd1 bitshuffle": BloscCodec(cname="zstd", clevel=1, shuffle="bitshuffle"),
@@ -167,9 +172,69 @@ def main() -> None:
                 enc.decode(j, scratch)
         dt_read = time.perf_counter() - t
         print(f"  {name:62s} {n / dt:8.0f}   {raw_depth / du(p):5.2f}x   {n / dt_read:8.0f}")
+    checksum_cost(tmp, depth_m, inst)
     shutil.rmtree(tmp, ignore_errors=True)
     assert acc != -1
     print(f"\n(threads: {os.cpu_count()} cores)")
+
+
+def _write_shard(store_path: Path, depth_m: np.ndarray, inst: np.ndarray) -> tuple[float, float]:
+    """(wall, CPU) seconds to write the frames as one shard; CPU time counts the writer's thread."""
+    shutil.rmtree(store_path, ignore_errors=True)
+    store = create_store(store_path)
+    t, c = time.perf_counter(), time.process_time()
+    with ShardWriter(
+        store, "b", source=Source("sim", "b", "0" * 64), sequence="b", intrinsics=Intrinsics.from_fov(480, 270, 87)
+    ) as w:
+        for i in range(len(depth_m)):
+            w.append(depth_m[i], timestamp_ns=i, instances=inst[i])
+        w.commit()
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def _read_shard(store_path: Path) -> tuple[float, float]:
+    """(wall, CPU) seconds to decode every frame of depth, valid and instances, block by block."""
+    shard = open_store(store_path).shard("b")
+    names = ("depth", "valid", "instances")
+    scratch: dict[str, np.ndarray] = {n: np.empty((270, 480), np.bool_ if n == "valid" else np.uint16) for n in names}
+    t, c = time.perf_counter(), time.process_time()
+    for b in range(shard.n_blocks):
+        for name, enc in shard.read_encoded_block(list(names), b).items():
+            for j in range(len(enc)):
+                enc.decode(j, scratch[name])
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def checksum_cost(tmp: Path, depth_m: np.ndarray, inst: np.ndarray, repeats: int = 5) -> None:
+    """Format 1 against format 2 through the same writer and reader, interleaved, best of `repeats`.
+
+    Frames per CPU-second are printed beside wall-clock frames/s: on a shared machine they
+    are the steadier measure of what the checksums cost.
+    """
+    n = len(depth_m)
+    chains: dict[str, tuple[Any, Any]] = {
+        "format 1: zstd 1": (ZstdCodec(level=1), "auto"),
+        "format 2: zstd 1 + crc32c": (writer_module.FRAME_CODEC, writer_module.CHECKSUMMED),
+    }
+    best = {k: np.full(4, np.inf) for k in chains}  # write wall, write cpu, read wall, read cpu
+    saved = writer_module.FRAME_CODEC, writer_module.CHECKSUMMED
+    try:
+        for _ in range(repeats):
+            for label, (frame_codec, other) in chains.items():
+                writer_module.FRAME_CODEC, writer_module.CHECKSUMMED = frame_codec, other
+                path = tmp / "crc.zarr"
+                got = np.array([*_write_shard(path, depth_m, inst), *_read_shard(path)])
+                best[label] = np.minimum(best[label], got)
+    finally:
+        writer_module.FRAME_CODEC, writer_module.CHECKSUMMED = saved
+    base = best["format 1: zstd 1"]
+    print(f"\nchecksum cost, depth + valid + instances ({n} frames, best of {repeats})")
+    print(f"  {'':30s} {'write f/s':>10} {'f/CPU-s':>8} {'read f/s':>9} {'f/CPU-s':>8}   vs format 1 (CPU)")
+    for label, b in best.items():
+        print(
+            f"  {label:30s} {n / b[0]:10.0f} {n / b[1]:8.0f} {n / b[2]:9.0f} {n / b[3]:8.0f}"
+            f"   write {base[1] / b[1]:4.2f}x, read {base[3] / b[3]:4.2f}x"
+        )
 
 
 if __name__ == "__main__":

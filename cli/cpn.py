@@ -31,6 +31,9 @@ def cpn(
     val: Annotated[float, typer.Option(help="Fraction of episodes for validation")] = 0.2,
     seed: Annotated[int, typer.Option(help="Seed")] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out/last.pt")] = False,
+    precision: Annotated[
+        str, typer.Option(help="auto | fp32 | bf16 autocast (auto: bf16 where it is native)")
+    ] = "auto",
 ) -> None:
     """Train the CPN on d' (latents, states, action sequences, labels), or the end-to-end baseline."""
     from depthkit.errors import InputError
@@ -54,6 +57,7 @@ def cpn(
         end_to_end=end_to_end,
         blind=blind,
         size=size,
+        precision=precision,
     )
     run = train_cpn(cfg, say=say)
     say(f"checkpoints: {run / 'last.pt'}, {run / 'best.pt'}")
@@ -73,6 +77,10 @@ def nav(
     workers: Annotated[int, typer.Option(help="Runs in parallel processes")] = 1,
     threshold: Annotated[float, typer.Option(help="Planner: safe when the score is at most this")] = 0.5,
     neighbours: Annotated[int, typer.Option(help="Planner: yaw neighbours on each side that must be safe too")] = 0,
+    precision: Annotated[str, typer.Option(help="auto | fp32 | bf16 autocast for the encoder and the CPN")] = "auto",
+    rrd: Annotated[
+        Path | None, typer.Option(help="Also write every run to this .rrd file for the Rerun viewer (depthkit[view])")
+    ] = None,
 ) -> None:
     """Closed-loop flights through fresh worlds: success %, collisions per section (Table II)."""
     from depthkit.errors import InputError
@@ -86,10 +94,12 @@ def nav(
         raise InputError("--runs, --distance, --speed and --threshold must be positive")
     if neighbours < 0:
         raise InputError(f"--neighbours must be 0 or more, got {neighbours}")
+    if workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
     for path in (cpn, vae):
         if path is not None and path != "oracle" and not Path(path).is_file():
             raise InputError(f"{path}: no such checkpoint")
-    method = Method(name or ("seVAE-CPN" if vae else "end-to-end"), cpn, vae)
+    method = Method(name or ("seVAE-CPN" if vae else "end-to-end"), cpn, vae, precision)
     evaluate_nav(
         [method],
         presets,
@@ -99,8 +109,11 @@ def nav(
         out=out,
         sensor_noise=sensor_noise,
         workers=workers,
+        rrd=rrd,
     )
     say((out / "table.md").read_text())
+    if rrd is not None:
+        say(f"wrote {rrd}; open it with 'rerun {rrd}'")
     say(f"wrote {out / 'table.md'}, {out / 'table.csv'} and {out / 'runs'}/*.png")
 
 

@@ -8,10 +8,6 @@ from typing import Annotated, Literal, cast
 import typer
 
 from cli.common import is_side, say, user_errors
-from depthkit.data import export_split, make_split, split_table
-from depthkit.data.export import DepthDtype, Format
-from depthkit.label.weights import WeightConfig
-from depthkit.store import open_store
 
 __all__ = ["register"]
 
@@ -28,6 +24,9 @@ def register(app: typer.Typer) -> None:
         ignore_official: Annotated[bool, typer.Option(help="Ignore NYU's official split")] = False,
     ) -> None:
         """Make a deterministic train/val split and keep it in the store."""
+        from depthkit.data import make_split, split_table  # torch: imported by the commands that need it
+        from depthkit.store import open_store
+
         s = open_store(store, "a")
         by_value: Literal["sequence", "frame"] = "frame" if by == "frame" else "sequence"
         if by not in ("sequence", "frame"):
@@ -58,7 +57,11 @@ def register(app: typer.Typer) -> None:
         overwrite: Annotated[bool, typer.Option(help="Replace an existing export")] = False,
     ) -> None:
         """Export one side of a split with depth, valid, weights, instances and index."""
+        from depthkit.data import export_split
         from depthkit.data.errors import DataError
+        from depthkit.data.export import DepthDtype, Format
+        from depthkit.label.weights import WeightConfig
+        from depthkit.store import open_store
 
         if not is_side(side):
             raise DataError(f"{out}: --side must be train or val, got {side!r}")

@@ -9,7 +9,6 @@ from typing import Annotated
 import typer
 
 from cli.common import say, user_errors
-from depthkit.store import create_store, open_store
 
 __all__ = ["register"]
 
@@ -67,6 +66,8 @@ def collect(
         alternatives=alternatives,
         policy=policy_cfg.describe() if policy_cfg else "random",
     )
+    from depthkit.store import create_store  # zarr: only in the commands that open a store
+
     target = create_store(store, exist_ok=True)
     policy = None
     if policy_cfg is not None:
@@ -93,6 +94,7 @@ def build(
 ) -> None:
     """Build CPN datapoints (index, action sequences, labels) from the episodes."""
     from depthkit.episodes.build import build_datapoints
+    from depthkit.store import open_store
 
     dp = build_datapoints(
         open_store(store, "a"),
@@ -113,6 +115,7 @@ def stats(
 ) -> None:
     """Episodes, steps, collision rate, lengths, positive ratio."""
     from depthkit.episodes.build import episode_stats
+    from depthkit.store import open_store
 
     s = episode_stats(open_store(store))
     if as_json:
@@ -136,6 +139,7 @@ def plot(
 ) -> None:
     """Top-down map with the trajectory, the collision point and camera frames."""
     from depthkit.episodes.plot import plot_episode
+    from depthkit.store import open_store
 
     say(f"wrote {plot_episode(open_store(store), out, shard_id=shard, episode=episode)}")
 

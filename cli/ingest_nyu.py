@@ -23,6 +23,11 @@ class FitChoice(StrEnum):
     stretch = "stretch"
 
 
+class FarChoice(StrEnum):
+    clip = "clip"
+    invalid = "invalid"
+
+
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
 
@@ -38,11 +43,16 @@ def register(app: typer.Typer) -> None:
         fit: Annotated[FitChoice, typer.Option(help="Crop to the store's aspect ratio or stretch")] = FitChoice.crop,
         frames: Annotated[str | None, typer.Option(help="Frame range START:STOP, 0-based, e.g. 0:100")] = None,
         replace: Annotated[bool, typer.Option(help="Re-ingest shards already in the store")] = False,
+        far: Annotated[
+            FarChoice, typer.Option(help="Depth beyond the store's max: clip to it (valid) or store invalid")
+        ] = FarChoice.clip,
     ) -> None:
         """NYU Depth v2 labeled set: one shard per scene, objects with class names."""
         from depthkit.ingest.nyu import ingest_nyu
 
-        result = ingest_nyu(store, mat, splits=splits, depth=depth.value, fit=fit.value, frames=frames, replace=replace)
+        result = ingest_nyu(
+            store, mat, splits=splits, depth=depth.value, fit=fit.value, frames=frames, replace=replace, far=far.value
+        )
         say(
             f"{mat}: {result.scenes} scene(s); wrote {len(result.written)} shard(s), {result.frames} frames; "
             f"{len(result.skipped)} already in {store}"

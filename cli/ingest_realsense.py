@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Annotated
 
@@ -34,8 +33,23 @@ def register(app: typer.Typer) -> None:
         ] = None,
         fit: Annotated[str, typer.Option(help="crop (keep aspect) or stretch to the store size")] = "crop",
         replace: Annotated[bool, typer.Option(help="Re-ingest recordings already in the store")] = False,
+        bad_frames: Annotated[
+            str, typer.Option(help="skip (count and leave out) or fail on a corrupt frame inside a recording")
+        ] = "skip",
+        fail_fast: Annotated[bool, typer.Option(help="Stop a batch at the first recording that fails")] = False,
+        recover: Annotated[
+            bool, typer.Option(help="Read what a truncated recording holds (.bag without index, .mcap without summary)")
+        ] = False,
+        align_color: Annotated[
+            bool | None,
+            typer.Option(help="Register colour into the depth frame (default: on where extrinsics are recorded)"),
+        ] = None,
+        far: Annotated[
+            str, typer.Option(help="Depth beyond the store's max: clip to it (valid) or store invalid")
+        ] = "clip",
     ) -> None:
         """Ingest librealsense / realsense-ros recordings, one shard per recording."""
+        from depthkit.ingest.errors import IngestError
         from depthkit.ingest.ros import IngestOptions, ingest_many, parse_intrinsics
         from depthkit.store import create_store
 
@@ -49,15 +63,22 @@ def register(app: typer.Typer) -> None:
             intrinsics=parse_intrinsics(intrinsics) if intrinsics else None,
             fit=fit,  # type: ignore[arg-type]  # checked by IngestOptions.check
             replace=replace,
+            bad_frames=bad_frames,  # type: ignore[arg-type]  # checked by IngestOptions.check
+            fail_fast=fail_fast,
+            recover=recover,
+            align_color=align_color,
+            far=far,  # type: ignore[arg-type]  # checked by IngestOptions.check
         )
         options.check()
-        local = Path(store) if "://" not in store else None
-        fresh = local is not None and not local.exists()
-        try:
-            results = ingest_many(create_store(store, exist_ok=True), recordings, options, say=say)
-        except BaseException:
-            if fresh and local is not None:  # a store this command created holds nothing yet: leave no trace
-                shutil.rmtree(local, ignore_errors=True)
-            raise
-        done = [r for r in results if not r.skipped]
-        say(f"{sum(r.n_frames for r in done)} frames from {len(done)} recording(s); {len(results) - len(done)} skipped")
+        # a new store appears with its first committed shard, so a failed run leaves none and
+        # never deletes one that another process may be writing into
+        results = ingest_many(create_store(store, exist_ok=True), recordings, options, say=say)
+        done = [r for r in results if not r.skipped and not r.failed]
+        failed = [r for r in results if r.failed]
+        skipped = len(results) - len(done) - len(failed)
+        bad = sum(r.skipped_frames for r in done)
+        left_out = f"; {bad} bad frame(s) left out (--bad-frames skip)" if bad else ""
+        say(f"{sum(r.n_frames for r in done)} frames from {len(done)} recording(s); {skipped} skipped{left_out}")
+        if failed:
+            names = ", ".join(r.path.name for r in failed)
+            raise IngestError(f"{len(failed)} of {len(results)} recording(s) failed ({names}); see the table above")

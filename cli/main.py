@@ -9,6 +9,7 @@ import typer
 
 from cli import cpn, data, episodes, ingest_nyu, ingest_realsense, ingest_sim, label, train
 from cli import store as store_commands
+from cli import view as view_command
 from cli.common import say, user_errors
 from cli.ingest import ingest_app
 
@@ -31,6 +32,7 @@ data.register(app)
 episodes.register(app)
 train.register(app)
 cpn.register(app)
+view_command.register(app)
 
 
 @app.command()

@@ -1,4 +1,4 @@
-"""``depthkit init | info | preview``."""
+"""``depthkit init | info | check | migrate | preview``."""
 
 from __future__ import annotations
 
@@ -9,9 +9,6 @@ from typing import Annotated
 import typer
 
 from cli.common import say, user_errors
-from depthkit.preview import preview as write_preview
-from depthkit.store import create_store, open_store
-from depthkit.store.summary import summarize
 
 __all__ = ["register"]
 
@@ -27,6 +24,8 @@ def register(app: typer.Typer) -> None:
         depth_unit: Annotated[float, typer.Option(help="Metres per stored depth unit")] = 0.001,
     ) -> None:
         """Create an empty store."""
+        from depthkit.store import create_store  # zarr: only in the commands that open a store
+
         s = create_store(store, height=height, width=width, max_depth_m=max_depth, depth_unit_m=depth_unit)
         say(f"created {s.path} ({height}x{width}, max depth {max_depth} m)")
 
@@ -37,6 +36,9 @@ def register(app: typer.Typer) -> None:
         as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
     ) -> None:
         """Shards, frames per source kind, labeled frames, size on disk."""
+        from depthkit.store import open_store
+        from depthkit.store.summary import summarize
+
         summary = summarize(open_store(store))
         if as_json:
             say(json.dumps(summary, indent=2))
@@ -49,12 +51,35 @@ def register(app: typer.Typer) -> None:
         for kind, k in sorted(summary["kinds"].items()):
             say(f"  {kind:10s} {k['shards']:5d} shards {k['frames']:8d} frames {k['labeled_frames']:8d} labeled")
         mb = summary["bytes_on_disk"] / 1e6
-        say(f"  {mb:.1f} MB on disk, compression x{summary['compression_ratio']}")
+        ratio = summary["compression_ratio"]
+        say(f"  {mb:.1f} MB on disk, " + (f"compression x{ratio}" if ratio is not None else "no frames stored yet"))
+        for p in summary["parked"]:
+            if p["state"] == "missing":
+                say(
+                    f"  {p['shard']} is missing: a --replace was killed after parking it in .staging; "
+                    "the next write (or 'depthkit check --repair') reinstates it"
+                )
         if summary["stale_staging"]:
             say(
                 f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
                 "safe to delete when no ingest runs)"
             )
+
+    @app.command()
+    @user_errors
+    def check(
+        store: Annotated[str, typer.Argument(help="Store path or URL")],
+        deep: Annotated[bool, typer.Option(help="Decode and checksum every chunk of every frame")] = False,
+        repair: Annotated[bool, typer.Option(help="Reinstate shards parked by a killed --replace")] = False,
+        workers: Annotated[int, typer.Option(min=1, help="Threads decoding with --deep")] = 2,
+    ) -> None:
+        """Verify every shard against the format; exit 1 when anything is wrong."""
+        from depthkit.store.check import check_store
+
+        report = check_store(store, deep=deep, repair=repair, workers=workers)
+        say(report.table())
+        if not report.ok:
+            raise typer.Exit(code=1)
 
     @app.command()
     @user_errors
@@ -74,5 +99,8 @@ def register(app: typer.Typer) -> None:
         shard: Annotated[str | None, typer.Option(help="Only this shard")] = None,
     ) -> None:
         """Contact sheet of depth, valid mask and instances (thin ones highlighted)."""
+        from depthkit.preview import preview as write_preview  # cv2, scipy: only here
+        from depthkit.store import open_store
+
         path = write_preview(open_store(store), out, n=n, shard_id=shard)
         say(f"wrote {path}")

@@ -30,6 +30,13 @@ def sevae(
     seed: Annotated[int | None, typer.Option(help="Seed of init, order, flips  [default: 0]")] = None,
     workers: Annotated[int | None, typer.Option(help="DataLoader worker processes  [default: 2]")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from last.pt")] = False,
+    flip: Annotated[bool, typer.Option("--flip", help="Mirror training images at random (the paper does not)")] = False,
+    precision: Annotated[
+        str | None,
+        typer.Option(
+            help="auto | fp32 | bf16 autocast (auto: bf16 where the hardware has bf16 units)  [default: auto]"
+        ),
+    ] = None,
 ) -> None:
     """Train the seVAE (or with --vanilla the vanilla VAE) on the train side of a split.
 
@@ -45,10 +52,13 @@ def sevae(
         "size": size,
         "seed": seed,
         "workers": workers,
+        "precision": precision,
     }
     changes: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if vanilla:
         changes["vanilla"] = True
+    if flip:
+        changes["flip"] = True
     config = resume_config(out, store=store, **changes) if resume else SeVAEConfig(store=store, out=str(out), **changes)
     result = train_sevae(config, say=say)
     say(f"checkpoint: {result.checkpoint}")
@@ -61,27 +71,39 @@ def recon(
     checkpoint: Annotated[list[Path] | None, typer.Option(help="A model checkpoint (repeatable)")] = None,
     split: Annotated[str, typer.Option(help="Split name")] = "default",
     side: Annotated[str, typer.Option(help="train or val")] = "val",
-    fft: Annotated[bool, typer.Option("--fft", help="Include the 64-coefficient FFT baseline")] = False,
+    fft: Annotated[
+        bool, typer.Option("--fft", help="Include the FFT baseline (64 complex coefficients = 128 reals)")
+    ] = False,
     out: Annotated[Path | None, typer.Option(help="Folder for recon.csv, recon.md and recon.png")] = None,
     size: Annotated[str | None, typer.Option(help="HEIGHTxWIDTH when only --fft is given")] = None,
+    rrd: Annotated[
+        Path | None, typer.Option(help="Also write input and reconstructions to this .rrd file (depthkit[view])")
+    ] = None,
 ) -> None:
     """Reconstruction MSE per source group, whole image and thin-obstacle pixels (the paper's Table I)."""
+    from contextlib import nullcontext
+
     from depthkit.errors import InputError
     from depthkit.eval import evaluate_recon
 
     if not is_side(side):
         raise InputError(f"--side must be train or val, got {side!r}")
-    result = evaluate_recon(
-        store,
-        split=split,
-        side=side,
-        checkpoints=checkpoint or [],
-        fft=fft,
-        out=out,
-        size=size,
-        say=say,
-    )
-    for f in result.files:
+    if rrd is not None:
+        from depthkit.view.recon import record_recon
+
+    with record_recon(store, rrd) if rrd is not None else nullcontext() as recorder:
+        result = evaluate_recon(
+            store,
+            split=split,
+            side=side,
+            checkpoints=checkpoint or [],
+            fft=fft,
+            out=out,
+            size=size,
+            say=say,
+            on_batch=recorder,
+        )
+    for f in [*result.files, *([rrd] if rrd is not None else [])]:
         say(f"wrote {f}")
 
 
@@ -96,11 +118,12 @@ def register(app: typer.Typer) -> None:
         store: Annotated[str, typer.Argument(help="Store path (local, writable)")],
         checkpoint: Annotated[Path, typer.Option(help="seVAE checkpoint")],
         batch: Annotated[int, typer.Option(help="Frames per forward pass")] = 64,
+        precision: Annotated[str, typer.Option(help="auto | fp32 | bf16 autocast")] = "auto",
     ) -> None:
         """Write each frame's latent mean mu into the store (array 'latent_mu', per shard, atomically)."""
         from depthkit.models.encode import encode_store
 
-        for shard_id, n in encode_store(store, checkpoint, batch=batch):
+        for shard_id, n in encode_store(store, checkpoint, batch=batch, precision=precision):
             say(f"{shard_id}: {n} latents")
 
     @app.command("export-model")

@@ -9,6 +9,7 @@ new ones.
 from __future__ import annotations
 
 __all__ = [
+    "CorruptDataError",
     "DepthkitError",
     "InputError",
     "ShardExistsError",
@@ -28,6 +29,11 @@ class InputError(DepthkitError, ValueError):
 
 class StoreError(DepthkitError, ValueError):
     """A store is missing, malformed or not writable as asked."""
+
+
+class CorruptDataError(StoreError):
+    """Stored bytes fail their checksum or do not decode: the message names the shard,
+    array and frame, so the damaged shard can be re-ingested or restored."""
 
 
 class StoreNotFoundError(StoreError, FileNotFoundError):

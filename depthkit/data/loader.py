@@ -32,8 +32,9 @@ from torch.utils.data import BatchSampler, DataLoader, Sampler
 from depthkit.data.dataset import StoreDataset, collate_batch
 from depthkit.data.errors import DataError
 from depthkit.data.sampler import DistributedShardAwareSampler, ShardAwareSampler
+from depthkit.errors import DepthkitError
 
-__all__ = ["Backend", "BatchDataset", "ThreadLoader", "make_loader"]
+__all__ = ["Backend", "BatchDataset", "StoreLoader", "ThreadLoader", "make_loader"]
 
 Backend = Literal["thread", "process"]
 WORKER_NICENESS = 19
@@ -116,6 +117,35 @@ class ThreadLoader(Iterable[Batch]):
         return batch
 
 
+class StoreLoader(DataLoader[Batch]):
+    """A DataLoader whose workers' user errors arrive as they were raised, in one line.
+
+    torch re-raises a worker's exception with its whole traceback as the message; a
+    damaged frame should read as it did in the worker (store, shard, array and frame).
+    """
+
+    def __iter__(self) -> Iterator[Batch]:  # type: ignore[override]
+        batches = super().__iter__()
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                return
+            except DepthkitError as exc:
+                raise type(exc)(_worker_message(exc)) from None
+            yield batch
+
+
+def _worker_message(exc: BaseException) -> str:
+    """The original one-line message inside torch's "Caught X in DataLoader worker" text."""
+    lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+    if len(lines) < 2 or not lines[0].startswith("Caught "):
+        return str(exc)
+    last = lines[-1]
+    prefix = f"{type(exc).__module__}.{type(exc).__name__}: "
+    return last.removeprefix(prefix)
+
+
 def make_loader(
     dataset: StoreDataset,
     *,
@@ -146,7 +176,7 @@ def make_loader(
         return ThreadLoader(
             dataset, sampler, batch_size=batch_size, workers=workers, drop_last=drop_last, pin_memory=pin_memory
         )
-    return DataLoader(
+    return StoreLoader(
         dataset,
         batch_size=batch_size,
         sampler=sampler,

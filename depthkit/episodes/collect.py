@@ -47,6 +47,7 @@ __all__ = [
     "collect_episodes",
     "collides",
     "fly_episode",
+    "step_collision",
 ]
 
 # policy(step, state, depth just rendered) -> the action to fly (vehicle frame)
@@ -115,6 +116,20 @@ def collides(world: World, positions: np.ndarray, radius: float, ceiling_m: floa
     return hit
 
 
+def step_collision(
+    world: World, positions: np.ndarray, substeps_per_frame: int, radius: float, ceiling_m: float | None = None
+) -> np.ndarray | None:
+    """Where one action step's path (its substep positions, (n, 3)) first hits the world, or None.
+
+    The path is checked at the first substep of every camera frame and at its last substep,
+    the same points in collection and in flight, so a crash at the end of a step is not
+    found only one step later by one and not at all by the other.
+    """
+    pts = np.concatenate([positions[::substeps_per_frame], positions[-1:]])
+    hit = collides(world, pts, radius, ceiling_m)
+    return pts[int(np.argmax(hit))].copy() if hit.any() else None
+
+
 def _start_state(world: World, cfg: CollectConfig, rng: np.random.Generator) -> RobotState:
     lo, hi = np.asarray(world.bounds[0]), np.asarray(world.bounds[1])
     for _ in range(500):
@@ -153,8 +168,8 @@ def fly_episode(
             reference = to_reference(sample_primitive(rng, t.v_max, state.pitch, cfg.hfov_deg), state.yaw)
         action = from_reference(reference, state.yaw)
         path = robot.act(state, action)
-        positions = np.stack([s.position for s in path[:: t.substeps_per_frame]] + [path[-1].position])
-        hit = bool(collides(world, positions, cfg.robot.radius, cfg.ceiling_m).any())
+        positions = np.stack([s.position for s in path])
+        hit = step_collision(world, positions, t.substeps_per_frame, cfg.robot.radius, cfg.ceiling_m) is not None
         rec.states.append(state)
         rec.partial.append(state.partial())
         rec.actions.append(action.copy())

@@ -31,8 +31,17 @@ def top_down(
     xs = x0 + (np.arange(w) + 0.5) / px_per_m
     ys = y1 - (np.arange(h) + 0.5) / px_per_m  # image rows go toward -y
     gx, gy = np.meshgrid(xs, ys)
-    pts = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, height_m)], axis=1)
-    dist, inst = world.collision.query(pts)
+    dist_hw = np.empty((h, w))
+    inst_hw = np.empty((h, w), np.int64)
+    # only what lies within a pixel matters: query in column tiles with a limit, so each tile
+    # is checked against the obstacles near it alone (a 150 m course: seconds, not minutes)
+    tile = max(1, 8 * px_per_m)
+    for c in range(0, w, tile):
+        sl = slice(c, c + tile)
+        pts = np.stack([gx[:, sl].ravel(), gy[:, sl].ravel(), np.full(gx[:, sl].size, height_m)], axis=1)
+        d, i = world.collision.query(pts, limit=1.0 / px_per_m)
+        dist_hw[:, sl], inst_hw[:, sl] = d.reshape(h, -1), i.reshape(h, -1)
+    dist, inst = dist_hw.ravel(), inst_hw.ravel()
     img = np.full((h, w, 3), 245, np.uint8)
     solid = (dist <= 0.5 / px_per_m).reshape(h, w)
     thin_ids = np.array([o.instance for o in world.objects if o.thin], dtype=np.int64)

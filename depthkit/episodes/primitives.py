@@ -2,7 +2,10 @@
 
 The planning library has N_MP = 256 = 8 elevation angles (±20°, less the current pitch) x
 32 yaw angles (±0.45 · 87° of the camera's field of view), flown at the commanded forward
-speed. The collector samples random primitives within the camera's field of view.
+speed. As in the authors' library, one elevation row is flown level (v_z = 0 whatever the
+pitch: the row whose flown elevation is nearest zero), so that holding height never needs a
+zig-zag between a climbing and a descending row (`level_row=False` for the plain grid). The
+collector samples random primitives within the camera's field of view.
 """
 
 from __future__ import annotations
@@ -50,14 +53,17 @@ class PrimitiveLibrary:
     max_elevation_deg: float = 20.0
     hfov_deg: float = 87.0
     yaw_fraction: float = 0.45
+    level_row: bool = True
 
     @property
     def size(self) -> int:
         return self.n_elevation * self.n_yaw
 
     def angles(self, pitch: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(yaw, elevation) of every primitive, elevation-major, in radians."""
+        """(yaw, elevation) of every primitive, elevation-major, in radians: the flown elevation."""
         e = np.radians(np.linspace(-self.max_elevation_deg, self.max_elevation_deg, self.n_elevation)) - pitch
+        if self.level_row:
+            e[int(np.argmin(np.abs(e)))] = 0.0
         half = np.radians(self.yaw_fraction * self.hfov_deg)
         y = np.linspace(-half, half, self.n_yaw)
         elev, yaw = np.meshgrid(e, y, indexing="ij")

@@ -118,8 +118,13 @@ def evaluate_recon(
     batch: int = 16,
     figure_rows: int = 3,
     say: Callable[[str], None] | None = None,
+    on_batch: Callable[[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, torch.Tensor], list[str]], None]
+    | None = None,
 ) -> ReconResult:
-    """Table I for `checkpoints` (and the FFT) on one side of a split; files under `out`."""
+    """Table I for `checkpoints` (and the FFT) on one side of a split; files under `out`.
+
+    `on_batch(x, valid, thin, reconstructions, groups)` sees every batch as evaluated
+    (e.g. `depthkit.view.recon.ReconRecorder`)."""
     say = say or (lambda _m: None)
     paths = [Path(c) for c in checkpoints]
     if not paths and not fft:
@@ -158,6 +163,8 @@ def evaluate_recon(
             for name, model in zip(methods[1 if fft else 0 :], models, strict=True):
                 recons[name] = model.reconstruct(x)
             groups = [group_of(ds.kinds[int(i[0])]) for i in b["index"]]
+            if on_batch is not None:
+                on_batch(x, valid, thin, recons, groups)
             for j, g in enumerate(groups):
                 images[g] += 1
                 for name, r in recons.items():

@@ -22,7 +22,8 @@ import zarr
 
 from depthkit.data.dataset import StoreDataset
 from depthkit.data.loader import make_loader
-from depthkit.errors import StoreError
+from depthkit.errors import InputError, StoreError
+from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
 from depthkit.store import format as fmt
 from depthkit.store import open_store
 from depthkit.store.rewrite import stage_copy
@@ -44,13 +45,25 @@ def _sha256(path: Path) -> str:
 
 
 def encode_store(
-    store: str | Path, checkpoint: str | Path, *, batch: int = 64, device: str | torch.device = "cpu"
+    store: str | Path,
+    checkpoint: str | Path,
+    *,
+    batch: int = 64,
+    device: str | torch.device = "cpu",
+    precision: str = "auto",
 ) -> Iterator[tuple[str, int]]:
-    """Encode every committed shard; yields (shard id, frames) as each shard is published."""
+    """Encode every committed shard; yields (shard id, frames) as each shard is published.
+
+    With bf16 (`depthkit.models.precision`) the latents are computed under autocast and
+    stored as float32, as always."""
+    if batch < 1:
+        raise InputError(f"--batch must be at least 1, got {batch}")
+    precision = resolve_precision(precision, device)
     st = open_store(store, "a")
     if not st.is_local:
         raise StoreError(f"{st.path}: encoding needs a local store (atomic rename)")
     model, config = load_model(checkpoint, device)
+    channels_last(model)
     size = model.size
     attrs = {
         "checkpoint": str(Path(checkpoint).resolve()),
@@ -67,7 +80,8 @@ def encode_store(
         with torch.no_grad():
             for b in loader:
                 x, _, _ = resize_batch(b["depth"], b["valid"], b["weight"], size)
-                mu = model.encode(x.to(device)).cpu().numpy()
+                with autocast(precision, device):
+                    mu = model.encode(to_layout(x.to(device))).float().cpu().numpy()
                 mus[b["index"][:, 1].numpy()] = mu
         staging = root / fmt.STAGING / f"{shard_id}.encode.{uuid.uuid4().hex[:12]}"
         staging.parent.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ import json
 import multiprocessing as mp
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ class Method:
     name: str
     cpn: str
     vae: str | None = None
+    precision: str = "auto"  # auto | fp32 | bf16 autocast for the encoder and the CPN
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,7 @@ class NavJob:
     height: int
     max_depth_m: float
     sensor_noise: bool
+    rrd: str | None = None  # this run's part of the --rrd view (depthkit.view.flight)
 
 
 def start_state(world: Any, cfg: NavConfig, rng: np.random.Generator) -> RobotState:
@@ -66,6 +68,7 @@ def learned_scorer_factory(
     import torch
 
     from depthkit.data.normalize import normalize_depth
+    from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
     from depthkit.planning.planner import cpn_scorer
     from depthkit.sim.noise import apply_sensor_noise
     from depthkit.train.cpn import load_cpn
@@ -73,15 +76,18 @@ def learned_scorer_factory(
 
     if method.cpn == "oracle":
         raise ValueError("the geometry oracle needs the world: use oracle_factory")
+    precision = resolve_precision(method.precision)
     cpn, state = load_cpn(method.cpn)
     if state.get("blind"):  # state and actions only: the image is never looked at
         no_image = torch.zeros(int(state["model_config"]["latent"]))
-        return lambda pose, depth_m: cpn_scorer(cpn, no_image)
+        return lambda pose, depth_m: cpn_scorer(cpn, no_image, precision)
+    channels_last(cpn)
     encoder = None
     if method.vae is not None:
         from depthkit.train.sevae import load_model
 
         encoder, _ = load_model(method.vae)
+        channels_last(encoder)
         size = encoder.size
     else:
         size = tuple(state["input_size"])
@@ -95,9 +101,10 @@ def learned_scorer_factory(
         x = torch.from_numpy(normalize_depth(units, valid & (depth_m <= max_depth_m), 0.001, max_depth_m))[None, None]
         v = torch.from_numpy(valid)[None, None]
         x, _, _ = resize_batch(x, v, torch.ones_like(x), size)
-        with torch.no_grad():
+        with torch.no_grad(), autocast(precision):
+            x = to_layout(x)
             latent = encoder.encode(x)[0] if encoder is not None else cpn.image_features(x)[0]  # type: ignore[operator]
-        return cpn_scorer(cpn, latent)
+        return cpn_scorer(cpn, latent.float(), precision)
 
     return make
 
@@ -125,7 +132,16 @@ def _run_job(job: NavJob) -> dict[str, Any]:
             make = oracle
         else:
             make = learned_scorer_factory(job.method, job.max_depth_m, job.sensor_noise, intr.fx)
-        result = fly_course(world, make, lambda p: renderer.render(world, p), job.config, start)
+        recorder = None
+        if job.rrd is not None:
+            from depthkit.view.flight import FlightRecorder, flight_entity
+
+            entity = flight_entity(job.method.name, job.preset, job.run)
+            action_dt = job.config.timing.action_dt
+            recorder = FlightRecorder(job.rrd, entity, world, intr, job.width, job.height, action_dt=action_dt)
+        result = fly_course(world, make, lambda p: renderer.render(world, p), job.config, start, on_decision=recorder)
+        if recorder is not None:
+            recorder.finish(result.trajectory, result.collision_point, result.outcome)
     finally:
         renderer.close()
     return {
@@ -169,10 +185,17 @@ def evaluate_nav(
     max_depth_m: float = 10.0,
     sensor_noise: bool = False,
     workers: int = 1,
+    rrd: str | Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Fly every method `runs` times per preset; writes the table and pictures to `out`."""
+    """Fly every method `runs` times per preset; writes the table and pictures to `out`,
+    and with `rrd` every run into that Rerun file (`depthkit.view.flight`)."""
     cfg = config or NavConfig()
     out = Path(out)
+    parts = None
+    if rrd is not None:
+        from depthkit.view.flight import merge_recordings, part_path, parts_folder
+
+        parts = parts_folder(rrd)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     jobs = [
         NavJob(p, r, seed, m, cfg, width, height, max_depth_m, sensor_noise)
@@ -180,6 +203,8 @@ def evaluate_nav(
         for m in methods
         for r in range(runs)
     ]
+    if parts is not None:
+        jobs = [replace(j, rrd=part_path(parts, j.method.name, j.preset, j.run)) for j in jobs]
     rows: list[dict[str, Any]] = []
     # each run is kept as soon as it ends (a line of runs.jsonl and its picture), so a long
     # evaluation shows its results while it goes and an interrupted one keeps what it flew
@@ -201,6 +226,8 @@ def evaluate_nav(
         else:
             for job in jobs:
                 keep(_run_job(job))
+    if rrd is not None:
+        merge_recordings([j.rrd for j in jobs if j.rrd is not None], rrd)
     table = summarize(rows, [m.name for m in methods], presets)
     write_table(out, table, [m.name for m in methods], presets)
     return table

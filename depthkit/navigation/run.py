@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.episodes.collect import collides
+from depthkit.episodes.collect import step_collision
 from depthkit.episodes.dynamics import Robot, RobotConfig, RobotState, Timing
-from depthkit.planning.planner import Planner, PlannerConfig
+from depthkit.planning.planner import Decision, Planner, PlannerConfig
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.world import World
 
@@ -86,11 +86,14 @@ def fly_course(
     cfg: NavConfig,
     start: RobotState,
     planner_config: PlannerConfig | None = None,
+    on_decision: Callable[[RobotState, np.ndarray, Decision, PlannerConfig], None] | None = None,
 ) -> RunResult:
     """Fly from `start` toward +x for `cfg.distance_m`.
 
     `make_scorer(pose_fn, depth)` returns the scorer for one decision, given a function for
     the robot's pose (only geometry oracles may use it) and the depth image just rendered.
+    `on_decision(state, depth, decision, planner config)` sees every decision (e.g.
+    `depthkit.view.flight.FlightRecorder`); it is not timed.
     """
     robot = Robot(cfg.robot, cfg.timing)
     pcfg = planner_config or PlannerConfig(
@@ -116,14 +119,15 @@ def fly_course(
         goal = goal_direction(state.position[2], cfg)
         decision = Planner(scorer, pcfg).decide(state.partial(), goal, state.yaw)
         wall += time.perf_counter() - tick
+        if on_decision is not None:
+            on_decision(state, depth, decision, pcfg)
         decisions += 1
         dead_ends += int(decision.dead_end)
         path = robot.act(state, decision.action)
         positions = np.stack([s.position for s in path])
-        hits = collides(world, positions[:: cfg.timing.substeps_per_frame], cfg.robot.radius)
+        hit_at = step_collision(world, positions, cfg.timing.substeps_per_frame, cfg.robot.radius)
         t_sim += cfg.timing.action_dt
-        if hits.any():
-            hit_at = positions[:: cfg.timing.substeps_per_frame][int(np.argmax(hits))]
+        if hit_at is not None:
             trace.append(hit_at)
             outcome = "collision"
             break

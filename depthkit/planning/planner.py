@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from depthkit.episodes.primitives import PrimitiveLibrary
+from depthkit.models.precision import autocast
 from depthkit.planning.unscented import default_covariance, sigma_points
 
 __all__ = ["Decision", "Planner", "PlannerConfig", "cpn_scorer", "erode_yaw", "select", "uac_scores"]
@@ -142,18 +143,25 @@ class Planner:
         if uac.min() > c.dead_end * worst:
             turn = c.turn_in_place if goal_yaw >= 0 else -c.turn_in_place
             return Decision(np.array([0.0, 0.0, 0.0, turn], np.float32), -1, uac, True)
+        # `angles(pitch)` gives the flown elevation (camera-relative less the pitch): the goal is
+        # compared with the direction the primitive flies, as the paper's alignment term does
         prim_yaw, prim_elev = c.library.angles(pitch)
         idx = select(
-            uac, prim_yaw, prim_elev + pitch, goal_yaw, goal_elev, c.threshold, c.margin, c.neighbours, c.library.n_yaw
+            uac, prim_yaw, prim_elev, goal_yaw, goal_elev, c.threshold, c.margin, c.neighbours, c.library.n_yaw
         )
         return Decision(seqs[idx, 0].copy(), idx, uac, False)
 
 
-def cpn_scorer(model: torch.nn.Module, latent: torch.Tensor) -> Scorer:
-    """A scorer running the CPN once for all sigma points x sequences (one batched pass)."""
+def cpn_scorer(model: torch.nn.Module, latent: torch.Tensor, precision: str = "fp32") -> Scorer:
+    """A scorer running the CPN once for all sigma points x sequences (one batched pass),
+    under bf16 autocast when `precision` (resolved, `depthkit.models.precision`) is bf16."""
 
     @torch.no_grad()
     def score(states: np.ndarray, seqs: np.ndarray) -> np.ndarray:
+        with autocast(precision):
+            return _score(states, seqs)
+
+    def _score(states: np.ndarray, seqs: np.ndarray) -> np.ndarray:
         n_s, n_q = len(states), len(seqs)
         s = torch.from_numpy(states).float()
         h0, c0 = model.initial_state(latent.reshape(1, -1).expand(n_s, -1), s)  # type: ignore[operator]
@@ -162,6 +170,6 @@ def cpn_scorer(model: torch.nn.Module, latent: torch.Tensor) -> Scorer:
         c = c0[:, None].expand(n_s, n_q, -1).reshape(n_s * n_q, -1)
         acts = a[None].expand(n_s, -1, -1, -1).reshape(n_s * n_q, *a.shape[1:])
         logits = model.rollout(h.contiguous(), c.contiguous(), acts)  # type: ignore[operator]
-        return torch.sigmoid(logits).reshape(n_s, n_q, -1).numpy()
+        return torch.sigmoid(logits.float()).reshape(n_s, n_q, -1).numpy()
 
     return score

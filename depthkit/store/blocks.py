@@ -1,11 +1,13 @@
-"""Reading whole zarr shards (64 frames) in one request, fast.
+"""Reading whole zarr shards (64 frames) in one request, fast, and verifying every byte.
 
 zarr-python spends about a millisecond of Python per inner chunk, which caps frame reads
 far below what decompression allows. For arrays written by depthkit (sharding codec with
-a ``bytes`` + ``blosc`` inner chain and the index at the end, as the zarr v3 sharding spec
-defines it), this module fetches the shard object once, reads its index and decompresses
-the frames directly. Any other layout falls back to zarr, so foreign or future arrays still
-read correctly, only slower.
+a ``bytes`` + ``zstd`` (or ``blosc``) [+ ``crc32c``] inner chain and the index at the end,
+as the zarr v3 sharding spec defines it), this module fetches the shard object once,
+checks its index CRC32C, and decompresses the frames directly, checking each frame's
+CRC32C first (format version 2 stores one per frame). Any other layout falls back to
+zarr, so foreign or future arrays still read correctly, only slower. Damaged bytes, on
+either path, raise `CorruptDataError` naming the array and the frame.
 """
 
 from __future__ import annotations
@@ -21,9 +23,38 @@ import zarr
 from zarr.core.buffer import cpu, default_buffer_prototype
 from zarr.core.sync import sync
 
-__all__ = ["EncodedBlock", "fast_layout", "read_block", "read_encoded_block", "write_block"]
+from depthkit.errors import CorruptDataError
+
+__all__ = [
+    "EncodedBlock",
+    "checksummed",
+    "fast_layout",
+    "read_block",
+    "read_encoded_block",
+    "read_frames",
+    "write_block",
+]
 
 _EMPTY = np.uint64(2**64 - 1)
+_FAST_INNER = (["BytesCodec", "BloscCodec"], ["BytesCodec", "ZstdCodec"])
+_DECODE_ERRORS = (ValueError, RuntimeError, TypeError, IndexError)  # what zarr and numcodecs raise on bad bytes
+
+
+def _codec_names(codecs: Any) -> list[str]:
+    return [type(c).__name__ for c in codecs]
+
+
+def checksummed(arr: zarr.Array) -> bool:
+    """Whether every chunk of `arr` carries a CRC32C (the inner chain ends in ``crc32c``)."""
+    meta: Any = arr.metadata
+    codecs = list(getattr(meta, "codecs", None) or ())
+    if len(codecs) == 1 and type(codecs[0]).__name__ == "ShardingCodec":
+        codecs = list(codecs[0].codecs)
+    return bool(codecs) and type(codecs[-1]).__name__ == "Crc32cCodec"
+
+
+def _damaged(where: str, frame: int | str, what: str) -> CorruptDataError:
+    return CorruptDataError(f"{where}: frame {frame} is damaged ({what}); 'depthkit check --deep' lists all damage")
 
 
 def _inner_codec(arr: zarr.Array) -> Any:
@@ -39,9 +70,11 @@ def fast_layout(arr: zarr.Array) -> bool:
     if not codecs or len(codecs) != 1 or type(codecs[0]).__name__ != "ShardingCodec":
         return False
     sharding = codecs[0]
-    inner = [type(c).__name__ for c in sharding.codecs]
-    index = [type(c).__name__ for c in sharding.index_codecs]
-    if inner not in (["BytesCodec", "BloscCodec"], ["BytesCodec", "ZstdCodec"]) or index != [
+    inner = _codec_names(sharding.codecs)
+    if inner[-1:] == ["Crc32cCodec"]:
+        inner = inner[:-1]
+    index = _codec_names(sharding.index_codecs)
+    if inner not in _FAST_INNER or index != [
         "BytesCodec",
         "Crc32cCodec",
     ]:
@@ -82,6 +115,9 @@ class EncodedBlock:
         zstd: bool = False,
         decoded: np.ndarray | None = None,
         n_frames: int = 0,
+        crc: bool = False,
+        where: str = "array",
+        first_frame: int = 0,
     ) -> None:
         self.frame_shape = frame_shape
         self.dtype = dtype
@@ -91,6 +127,9 @@ class EncodedBlock:
         self._zstd = numcodecs.Zstd() if zstd else None
         self._decoded = decoded
         self.n_frames = len(decoded) if decoded is not None else n_frames
+        self._crc = crc
+        self.where = where
+        self.first_frame = first_frame  # the shard's frame number of frame 0 of this block
 
     def __len__(self) -> int:
         return self.n_frames
@@ -115,10 +154,20 @@ class EncodedBlock:
             out[...] = self.fill_value
             return out
         encoded = self._raw[int(offset) : int(offset + nbytes)]
-        if self._zstd is not None:
-            self._zstd.decode(encoded, out=out)
-        else:
-            numcodecs.blosc.decompress(encoded, out)
+        frame = self.first_frame + j
+        if self._crc:
+            if len(encoded) < 4:
+                raise _damaged(self.where, frame, "chunk shorter than its checksum")
+            encoded, stored = encoded[:-4], encoded[-4:]
+            if google_crc32c.value(encoded) != int.from_bytes(stored.tobytes(), "little"):
+                raise _damaged(self.where, frame, "CRC32C mismatch")
+        try:
+            if self._zstd is not None:
+                self._zstd.decode(encoded, out=out)
+            else:
+                numcodecs.blosc.decompress(encoded, out)
+        except _DECODE_ERRORS as exc:
+            raise _damaged(self.where, frame, f"does not decompress: {exc}") from None
         return out
 
     def decode_all(self) -> np.ndarray:
@@ -128,9 +177,14 @@ class EncodedBlock:
         return out
 
 
-def read_encoded_block(arr: zarr.Array, shard_index: int) -> EncodedBlock:
-    """Zarr shard `shard_index` of `arr` as fetched, frames still compressed."""
+def read_encoded_block(arr: zarr.Array, shard_index: int, where: str | None = None) -> EncodedBlock:
+    """Zarr shard `shard_index` of `arr` as fetched, frames still compressed.
+
+    The shard index's CRC32C and bounds are checked here, each frame's checksum when it is
+    decoded; `where` names the array in errors (default: its path in the store).
+    """
     assert arr.shards is not None
+    where = where or arr.path or "array"
     per = arr.shards[0]
     start = shard_index * per
     stop = min(start + per, arr.shape[0])
@@ -139,23 +193,67 @@ def read_encoded_block(arr: zarr.Array, shard_index: int) -> EncodedBlock:
     frame_shape = tuple(arr.shape[1:])
     dtype = np.dtype(arr.dtype.to_native_dtype() if hasattr(arr.dtype, "to_native_dtype") else arr.dtype)
     if not fast_layout(arr):
-        return EncodedBlock(frame_shape, dtype, arr.fill_value, decoded=np.asarray(arr[start:stop]))
+        frames = read_frames(arr, start, stop, where)
+        return EncodedBlock(frame_shape, dtype, arr.fill_value, decoded=frames, where=where, first_frame=start)
     buf = sync(arr.store.get(_shard_key(arr, shard_index), prototype=default_buffer_prototype()))
     if buf is None:  # shard never written: all fill value
         return EncodedBlock(
             frame_shape, dtype, arr.fill_value, decoded=np.full((stop - start, *frame_shape), arr.fill_value, dtype)
         )
     raw = np.asarray(buf.as_numpy_array()).view(np.uint8).reshape(-1)  # no copy: frames decode from views
-    index = np.frombuffer(raw.data, dtype="<u8", count=2 * per, offset=len(raw) - 16 * per - 4).reshape(per, 2)
+    frames_here = f"{start}-{stop - 1}"
+    index_size = 16 * per
+    if len(raw) < index_size + 4:
+        raise _damaged(where, frames_here, f"shard object of {len(raw)} bytes is shorter than its index")
+    index_bytes = raw[len(raw) - index_size - 4 : len(raw) - 4]
+    if google_crc32c.value(index_bytes) != int.from_bytes(raw[-4:].tobytes(), "little"):
+        raise _damaged(where, frames_here, "shard index CRC32C mismatch")
+    index = np.frombuffer(raw.data, dtype="<u8", count=2 * per, offset=len(raw) - index_size - 4).reshape(per, 2)
+    used = index[: stop - start]
+    filled = used[:, 0] != _EMPTY
+    data_end = np.uint64(len(raw) - index_size - 4)
+    if filled.any() and bool((used[filled, 0] + used[filled, 1] > data_end).any()):
+        raise _damaged(where, frames_here, "shard index points beyond the data")
     zstd = type(_inner_codec(arr)).__name__ == "ZstdCodec"
     return EncodedBlock(
-        frame_shape, dtype, arr.fill_value, raw=raw, index=index[: stop - start], zstd=zstd, n_frames=stop - start
+        frame_shape,
+        dtype,
+        arr.fill_value,
+        raw=raw,
+        index=used,
+        zstd=zstd,
+        n_frames=stop - start,
+        crc=checksummed(arr),
+        where=where,
+        first_frame=start,
     )
 
 
-def read_block(arr: zarr.Array, shard_index: int) -> np.ndarray:
+def read_frames(arr: zarr.Array, start: int, stop: int, where: str | None = None) -> np.ndarray:
+    """``arr[start:stop]`` through zarr, with damaged bytes raised as `CorruptDataError`.
+
+    zarr checks the checksums itself but says only that one failed; on failure the frames
+    are read one at a time to name the first damaged one.
+    """
+    where = where or arr.path or "array"
+    try:
+        return np.asarray(arr[start:stop])
+    except _DECODE_ERRORS as exc:
+        first = f"{start}-{stop - 1}" if stop - start > 1 else str(start)
+        if arr.ndim >= 1 and stop - start > 1:
+            for i in range(start, min(stop, arr.shape[0])):
+                try:
+                    arr[i : i + 1]
+                except _DECODE_ERRORS:
+                    first = str(i)
+                    break
+        what = "CRC32C mismatch" if "checksum do not match" in str(exc) else str(exc).split(". ")[0]
+        raise _damaged(where, first, what) from None
+
+
+def read_block(arr: zarr.Array, shard_index: int, where: str | None = None) -> np.ndarray:
     """Frames of zarr shard `shard_index` of `arr` (the last one may be shorter)."""
-    return read_encoded_block(arr, shard_index).decode_all()
+    return read_encoded_block(arr, shard_index, where).decode_all()
 
 
 def write_block(arr: zarr.Array, shard_index: int, frames: np.ndarray) -> None:
@@ -184,16 +282,21 @@ def write_block(arr: zarr.Array, shard_index: int, frames: np.ndarray) -> None:
         def encode(frame: np.ndarray) -> bytes:
             return bytes(numcodecs.blosc.compress(frame, cname, int(codec.clevel), shuffle, int(codec.blocksize)))
 
+    crc = checksummed(arr)
     parts: list[bytes] = []
     index = np.full((per, 2), _EMPTY, dtype="<u8")
     offset = 0
     for j, frame in enumerate(np.ascontiguousarray(frames)):
         enc = encode(frame)
         parts.append(enc)
-        index[j] = (offset, len(enc))
-        offset += len(enc)
+        size = len(enc)
+        if crc:
+            parts.append(google_crc32c.value(enc).to_bytes(4, "little"))
+            size += 4
+        index[j] = (offset, size)
+        offset += size
     index_bytes = index.tobytes()
-    crc = np.uint32(google_crc32c.value(index_bytes)).tobytes()
-    payload = b"".join([*parts, index_bytes, crc])
+    index_crc = np.uint32(google_crc32c.value(index_bytes)).tobytes()
+    payload = b"".join([*parts, index_bytes, index_crc])
     buf = cpu.Buffer.from_bytes(payload)
     sync(arr.store.set(_shard_key(arr, shard_index), buf))

@@ -27,7 +27,7 @@ __all__ = [
 ]
 
 FORMAT: Final = "depthkit.store"
-VERSION: Final = 1
+VERSION: Final = 2  # 2: a CRC32C on every chunk (1: none; 'depthkit migrate' upgrades)
 ATTRS_KEY: Final = "depthkit"  # every depthkit attribute lives under this key
 SHARDS: Final = "shards"
 EPISODES: Final = "episodes"  # collision-episode shards: frame arrays plus per-step state/action

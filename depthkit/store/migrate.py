@@ -1,26 +1,33 @@
 """Store format migrations: the only way the format's names may change.
 
 A migration upgrades a store by exactly one version, in place, and bumps the root
-``version`` attribute last. Format 1 is the first version, so there is nothing to
-migrate yet; the mechanism exists so that the next format change ships with its
-migration rather than breaking readers.
+``version`` attribute last. Each shard is rebuilt in ``.staging/`` and swapped in by the
+same atomic publish that ingest uses, so a migration killed halfway leaves every shard
+readable and is simply run again (shards already upgraded are skipped).
+
+- 1 -> 2: a CRC32C on every chunk of every shard array (frames, timestamps, objects,
+  latents), appended to the array's compressor chain; the pixels are unchanged.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, cast
 
 import zarr
+from zarr.codecs import Crc32cCodec
 
 from depthkit.errors import StoreError, StoreVersionError
 from depthkit.store import format as fmt
+from depthkit.store.blocks import checksummed, fast_layout, read_block, read_frames, write_block
+from depthkit.store.rewrite import stage_copy, staging_dir
+from depthkit.store.store import Store, StoreMeta
+from depthkit.store.writer import publish
 
 __all__ = ["MIGRATIONS", "migrate", "store_version"]
-
-# version N -> function upgrading a store at version N to N + 1
-MIGRATIONS: dict[int, Callable[[zarr.Group], None]] = {}
 
 
 def store_version(path: str | os.PathLike[str]) -> int:
@@ -34,6 +41,81 @@ def store_version(path: str | os.PathLike[str]) -> int:
     return int(attrs.get("version", 0))
 
 
+def _arrays(group: zarr.Group, prefix: str = "") -> list[str]:
+    """Paths of every array in `group`, subgroups (``objects/``) included."""
+    names = [prefix + name for name, _ in group.arrays()]
+    for name, sub in group.groups():
+        names += _arrays(sub, f"{prefix}{name}/")
+    return names
+
+
+def _add_crc(src: zarr.Array, group: zarr.Group, name: str, where: str) -> None:
+    """Replace array `name` of `group` (a copy of `src`) by one whose chain ends in crc32c."""
+    compressors = (*src.compressors, Crc32cCodec())
+    dims = getattr(src.metadata, "dimension_names", None)
+    attrs = dict(src.attrs)
+    del group[name]
+    new = group.create_array(
+        name,
+        shape=src.shape,
+        chunks=src.chunks,
+        shards=src.shards,
+        dtype=src.dtype,
+        filters=src.filters,
+        serializer=src.serializer or "auto",
+        compressors=compressors,
+        fill_value=src.fill_value,
+        dimension_names=dims,
+        attributes=attrs,
+    )
+    if src.shards is not None and fast_layout(src) and fast_layout(new):
+        for block in range(-(-src.shape[0] // src.shards[0])):
+            write_block(new, block, read_block(src, block, where))
+    elif src.size:
+        new[...] = read_frames(src, 0, src.shape[0], where) if src.ndim else src[...]
+
+
+def _checksum_shard(store: Store, root: str, shard_id: str) -> bool:
+    """Rebuild one shard with checksums; False if it already had them."""
+    src_path = store.local_path / root / shard_id
+    src = zarr.open_group(str(src_path), mode="r")
+    todo = [name for name in _arrays(src) if not checksummed(cast(zarr.Array, src[name]))]
+    if not todo:
+        return False
+    staging = staging_dir(store, shard_id, "migrate")
+    try:
+        stage_copy(src_path, staging)
+        copy = zarr.open_group(str(staging), mode="r+")
+        for name in todo:
+            parent, _, leaf = name.rpartition("/")
+            group = cast(zarr.Group, copy[parent]) if parent else copy
+            _add_crc(cast(zarr.Array, src[name]), group, leaf, f"{store.path}/{root}/{shard_id}/{name}")
+        publish(store, staging, shard_id, replace=True, root=root)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return True
+
+
+def _v1_to_v2(path: str) -> None:
+    group = zarr.open_group(path, mode="r+")
+    attrs = cast(dict[str, Any], group.attrs[fmt.ATTRS_KEY])
+    meta = StoreMeta(
+        int(attrs["height"]), int(attrs["width"]), float(attrs["depth_unit_m"]), float(attrs["max_depth_m"]), 1
+    )
+    store = Store(path, group, meta, "a")
+    if not store.is_local:
+        raise StoreError(f"{path}: migrating format 1 needs a local store")
+    for root in (fmt.SHARDS, fmt.EPISODES):
+        base = Path(store.local_path) / root
+        for shard_id in store.shard_ids(root) if base.is_dir() else []:
+            _checksum_shard(store, root, shard_id)
+
+
+# version N -> function upgrading the store at a path from version N to N + 1
+MIGRATIONS: dict[int, Callable[[str], None]] = {1: _v1_to_v2}
+
+
 def migrate(path: str | os.PathLike[str]) -> list[int]:
     """Upgrade the store at `path` to the current format; returns the versions passed through."""
     version = store_version(path)
@@ -44,8 +126,8 @@ def migrate(path: str | os.PathLike[str]) -> list[int]:
         step = MIGRATIONS.get(version)
         if step is None:
             raise StoreVersionError(f"{path}: no migration from format version {version}")
+        step(str(path))
         group = zarr.open_group(str(path), mode="r+")
-        step(group)
         attrs = dict(cast(dict[str, Any], group.attrs[fmt.ATTRS_KEY]))
         attrs["version"] = version + 1
         group.attrs[fmt.ATTRS_KEY] = attrs

@@ -6,9 +6,12 @@ shards; writers build shards with `ShardWriter` (see ``writer.py``).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import uuid
 import warnings
+import weakref
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -23,10 +26,21 @@ from depthkit import __version__
 from depthkit.errors import StoreError, StoreNotFoundError, StoreVersionError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
-from depthkit.store.blocks import EncodedBlock, read_block, read_encoded_block
+from depthkit.store.blocks import EncodedBlock, read_block, read_encoded_block, read_frames
+from depthkit.store.parking import Parked, park_name, parked_shards, recover_parked
 from depthkit.store.schema import validate
 
-__all__ = ["Shard", "Store", "StoreMeta", "create_store", "open_store"]
+__all__ = [
+    "Parked",
+    "Shard",
+    "Store",
+    "StoreMeta",
+    "create_store",
+    "open_store",
+    "park_name",
+    "parked_shards",
+    "recover_parked",
+]
 
 Mode = Literal["r", "a"]
 
@@ -113,6 +127,11 @@ class Shard:
     def _array_names(self) -> frozenset[str]:
         return frozenset(self._group.array_keys())
 
+    @property
+    def array_names(self) -> frozenset[str]:
+        """Names of the shard's arrays (the objects table's columns are under ``objects/``)."""
+        return self._array_names
+
     def array(self, name: str) -> zarr.Array:
         """The lazily opened zarr array `name` (``depth``, ``valid``, ...)."""
         if not self.has(name):
@@ -121,18 +140,22 @@ class Shard:
         assert isinstance(arr, zarr.Array)
         return arr
 
+    def where(self, name: str) -> str:
+        """How errors name array `name` of this shard: store path, shard and array."""
+        return f"{self.store.path}/{self.root}/{self.id}/{name}"
+
     def read(self, names: Sequence[str], start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
         """Frames [start, stop) of the named arrays; whole zarr shards are read at once."""
         stop = self.n_frames if stop is None else stop
-        return {name: np.asarray(self.array(name)[start:stop]) for name in names}
+        return {name: read_frames(self.array(name), start, stop, self.where(name)) for name in names}
 
     def read_block(self, names: Sequence[str], block: int) -> dict[str, np.ndarray]:
         """Frames of zarr shard `block` (frames 64*block ... at most 64*block+63), read whole."""
-        return {name: read_block(self.array(name), block) for name in names}
+        return {name: read_block(self.array(name), block, self.where(name)) for name in names}
 
     def read_encoded_block(self, names: Sequence[str], block: int) -> dict[str, EncodedBlock]:
         """Zarr shard `block` of the named arrays, frames still compressed (see `EncodedBlock`)."""
-        return {name: read_encoded_block(self.array(name), block) for name in names}
+        return {name: read_encoded_block(self.array(name), block, self.where(name)) for name in names}
 
     @property
     def n_blocks(self) -> int:
@@ -153,7 +176,11 @@ class Shard:
         for column in fmt.OBJECT_COLUMNS:
             arr = table[column]
             assert isinstance(arr, zarr.Array)
-            out[column] = np.asarray(arr[:]) if arr.shape[0] else np.zeros(0, dtype=arr.dtype)
+            out[column] = (
+                read_frames(arr, 0, arr.shape[0], self.where(f"objects/{column}"))
+                if arr.shape[0]
+                else np.zeros(0, dtype=arr.dtype)
+            )
         return out
 
     def labeled_frames(self) -> int:
@@ -173,20 +200,89 @@ class Shard:
 class Store:
     """A depthkit store. Use `open_store` / `create_store` rather than this constructor."""
 
-    def __init__(self, path: str, group: zarr.Group, meta: StoreMeta, mode: Mode) -> None:
+    def __init__(self, path: str, group: zarr.Group, meta: StoreMeta, mode: Mode, pending: Path | None = None) -> None:
         self.path = path
         self.group = group
         self.meta = meta
         self.mode = mode
+        # a new local store not yet on disk under its name: built in `pending`, put in place
+        # by the first commit (`materialize`), so a run that commits nothing leaves no store
+        self._pending = pending
+        self._materialized = False
+        self._created = False  # this object put the store's root in place (see `discard_if_unused`)
+        if pending is not None:
+            weakref.finalize(self, shutil.rmtree, pending, True)
 
     def __repr__(self) -> str:
         return f"Store({self.path!r}, {self.meta.height}x{self.meta.width}, shards={len(self.shard_ids())})"
 
     @property
     def local_path(self) -> Path:
+        """The store's folder (for a store not yet materialized, the folder it is built in)."""
         if not _is_local(self.path):
             raise StoreError(f"{self.path}: operation needs a local store")
+        if self._pending is not None and not self._materialized:
+            return self._pending
         return _local_path(self.path)
+
+    def materialize(self) -> None:
+        """Put a store made by ``create_store(exist_ok=True)`` in place under its name, atomically.
+
+        A fresh root (its ``zarr.json`` files only) is renamed into place; writers already
+        staging in the temporary folder keep their paths and publish into the real store.
+        If another process created the store meanwhile, its store is used, provided its
+        geometry is ours.
+        """
+        if self._pending is None or self._materialized:
+            return
+        final = _local_path(self.path)
+        skeleton = final.parent / f".{final.name}.creating.{os.getpid()}.{uuid.uuid4().hex[:12]}"
+        try:
+            (skeleton / fmt.SHARDS).mkdir(parents=True)
+            shutil.copy2(self._pending / "zarr.json", skeleton / "zarr.json")
+            shutil.copy2(self._pending / fmt.SHARDS / "zarr.json", skeleton / fmt.SHARDS / "zarr.json")
+            os.rename(skeleton, final)
+        except OSError as exc:
+            shutil.rmtree(skeleton, ignore_errors=True)
+            if not (final / "zarr.json").is_file():
+                raise StoreError(f"{self.path}: cannot create the store ({exc.strerror or exc})") from None
+            other = open_store(self.path, "a")  # another process created it first
+            if (other.meta.height, other.meta.width, other.meta.depth_unit_m, other.meta.max_depth_m) != (
+                self.meta.height,
+                self.meta.width,
+                self.meta.depth_unit_m,
+                self.meta.max_depth_m,
+            ):
+                raise StoreError(f"{self.path}: created meanwhile by another process with another geometry") from None
+            self.group = other.group
+        else:
+            self.group = zarr.open_group(str(final), mode="r+")
+            self._created = True
+        self._materialized = True
+
+    def discard_if_unused(self) -> bool:
+        """Remove the store again if this object created it and nothing is in it; whether it did.
+
+        For a run that rolls back every shard it committed. The root is first renamed
+        away, then checked again, and put back if any writer has started in it meanwhile,
+        so a store another process writes into is never deleted.
+        """
+        if not self._created or not self.is_local:
+            return False
+        root = _local_path(self.path)
+        if not _unused(root):
+            return False
+        trash = root.parent / f".{root.name}.removing.{os.getpid()}.{uuid.uuid4().hex[:12]}"
+        try:
+            os.rename(root, trash)
+        except OSError:
+            return False
+        if not _unused(trash):
+            os.rename(trash, root)
+            return False
+        shutil.rmtree(trash, ignore_errors=True)
+        self._created = False
+        return True
 
     @property
     def is_local(self) -> bool:
@@ -262,11 +358,27 @@ class Store:
             del shards[shard_id]
 
     def stale_staging(self) -> list[str]:
-        """Shards left under construction by killed writers (invisible to readers)."""
+        """Shards left under construction by killed writers (invisible to readers), parked ones excluded."""
         if not self.is_local:
             return []
         staging = self.local_path / fmt.STAGING
-        return sorted(p.name for p in staging.iterdir()) if staging.is_dir() else []
+        parked = {p.name for p in self.parked()}
+        return sorted(p.name for p in staging.iterdir() if p.name not in parked) if staging.is_dir() else []
+
+    def parked(self) -> list[Parked]:
+        """Shards parked by `--replace` (missing ones are reinstated by the next writable open)."""
+        return parked_shards(self.local_path) if self.is_local else []
+
+
+def _unused(root: Path) -> bool:
+    """Whether the store folder `root` holds nothing but what `create_store` wrote."""
+    try:
+        names = {p.name for p in root.iterdir()}
+        shards = [p.name for p in (root / fmt.SHARDS).iterdir()] if (root / fmt.SHARDS).is_dir() else []
+        staging = any((root / fmt.STAGING).iterdir()) if (root / fmt.STAGING).is_dir() else False
+    except OSError:
+        return False
+    return names <= {"zarr.json", fmt.SHARDS, fmt.STAGING} and shards in ([], ["zarr.json"]) and not staging
 
 
 def _read_meta(path: str, group: zarr.Group) -> StoreMeta:
@@ -308,6 +420,9 @@ def open_store(path: str | os.PathLike[str], mode: Mode = "r", storage_options: 
     except (ValueError, KeyError) as exc:
         raise StoreError(f"{spath}: not a readable zarr v3 group ({exc})") from None
     meta = _read_meta(spath, group)
+    if mode == "a" and _is_local(spath):
+        with contextlib.suppress(OSError):  # best effort: `check --repair` reports what it cannot do
+            recover_parked(_local_path(spath))
     return Store(spath, group, meta, mode)
 
 
@@ -333,10 +448,50 @@ def create_store(
         if exist_ok:
             return open_store(spath, "a", storage_options)
         raise StoreError(f"{spath}: a store already exists there")
+    if _is_local(spath) and _local_path(spath).exists() and not _local_path(spath).is_dir():
+        raise StoreError(f"{spath}: exists and is not a folder")
     if _is_local(spath) and _local_path(spath).exists() and any(_local_path(spath).iterdir()):
         raise StoreError(f"{spath}: exists and is not empty; choose a new path")
     meta = StoreMeta(height, width, depth_unit_m, max_depth_m)
     attrs = meta.to_attrs() | {"created": utc_now(), "depthkit_version": __version__}
-    group = zarr.open_group(spath, mode="w-", attributes={fmt.ATTRS_KEY: attrs}, storage_options=storage_options)
-    group.create_group(fmt.SHARDS)
-    return Store(spath, group, meta, "a")
+    if not _is_local(spath):
+        group = zarr.open_group(spath, mode="w-", attributes={fmt.ATTRS_KEY: attrs}, storage_options=storage_options)
+        group.create_group(fmt.SHARDS)
+        return Store(spath, group, meta, "a")
+    return _create_local(spath, attrs, meta, exist_ok)
+
+
+def _create_local(spath: str, attrs: dict[str, Any], meta: StoreMeta, exist_ok: bool) -> Store:
+    """Build the store's root under a temporary name beside it, then rename it into place.
+
+    The rename succeeds only onto nothing or an empty folder, so of two processes creating
+    one store, exactly one creates it and the other finds it (and opens it when `exist_ok`);
+    a store is never seen half made, and nothing but the temporary folder is removed. With
+    `exist_ok` (what ingest uses) the rename waits for the first committed shard, so a run
+    that fails before committing anything leaves no store and need delete none.
+    """
+    root = _local_path(spath)
+    try:
+        root.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"{spath}: cannot create its folder ({exc.strerror})") from None
+    tmp = root.parent / f".{root.name}.creating.{os.getpid()}.{uuid.uuid4().hex[:12]}"
+    try:
+        group = zarr.open_group(str(tmp), mode="w-", attributes={fmt.ATTRS_KEY: attrs})
+        group.create_group(fmt.SHARDS)
+        if exist_ok:
+            return Store(spath, group, meta, "a", pending=tmp)
+        os.rename(tmp, root)
+        created = Store(spath, zarr.open_group(spath, mode="r+"), meta, "a")
+        created._created = True
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if (root / "zarr.json").is_file():  # another process created it first
+            if exist_ok:
+                return open_store(spath, "a")
+            raise StoreError(f"{spath}: a store already exists there") from None
+        raise StoreError(f"{spath}: cannot create the store ({exc.strerror or exc})") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return created

@@ -59,5 +59,12 @@ def summarize(store: Store) -> dict[str, Any]:
         "bytes_on_disk": stored,
         "compression_ratio": round(raw / stored, 2) if stored else None,
         "stale_staging": store.stale_staging(),
+        "parked": [
+            {
+                "shard": f"{p.root}/{p.shard_id}",
+                "state": "missing" if p.missing else "obsolete" if p.replaced else "replacing",
+            }
+            for p in store.parked()
+        ],
         "shard_list": shards,
     }

@@ -21,22 +21,26 @@ from typing import Any
 
 import numpy as np
 import zarr
-from zarr.codecs import ZstdCodec
+from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from depthkit import __version__
 from depthkit.errors import InputError, ShardExistsError, StoreError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
 from depthkit.store.blocks import write_block
+from depthkit.store.parking import park_name
 from depthkit.store.schema import validate
 from depthkit.store.store import Store, utc_now
 
-__all__ = ["FRAME_CODEC", "ShardWriter", "Source", "quantize_depth", "write_objects"]
+__all__ = ["CHECKSUMMED", "FRAME_CODEC", "ShardWriter", "Source", "quantize_depth", "write_objects"]
 
 # Chosen by bench/store.py: on disparity-quantised stereo depth, plain zstd level 1 gives a
 # lossless ratio above 2 (blosc lz4/bitshuffle stays near 1.5) and decodes fastest of
-# the codecs that do; it writes several times faster than HDF5 gzip.
-FRAME_CODEC = ZstdCodec(level=1)
+# the codecs that do; it writes several times faster than HDF5 gzip. Format 2 appends a
+# CRC32C to every chunk (4 bytes a frame), so damaged bytes are an error, never wrong
+# pixels; bench/store.py prints what it costs.
+FRAME_CODEC = (ZstdCodec(level=1), Crc32cCodec())
+CHECKSUMMED = FRAME_CODEC  # the chain of every other array a writer makes
 
 
 @dataclass(frozen=True)
@@ -82,7 +86,9 @@ def write_objects(group: zarr.Group, columns: dict[str, Any]) -> None:
         values = np.asarray(columns[name], dtype=object if dtype == "str" else dtype)
         if len(values) != n:
             raise InputError(f"objects column {name} has {len(values)} rows, expected {n}")
-        arr = table.create_array(name, shape=(n,), dtype=str if dtype == "str" else dtype, chunks=(max(n, 1),))
+        arr = table.create_array(
+            name, shape=(n,), dtype=str if dtype == "str" else dtype, chunks=(max(n, 1),), compressors=CHECKSUMMED
+        )
         if n:
             arr[:] = values
 
@@ -147,8 +153,16 @@ class ShardWriter:
         if store.is_local:
             self._staging_rel = f"{fmt.STAGING}/{shard_id}.{uuid.uuid4().hex[:12]}"
             self._staging_path: Path | None = store.local_path / self._staging_rel
-            self._staging_path.parent.mkdir(parents=True, exist_ok=True)
-            self._group = zarr.open_group(str(self._staging_path), mode="w-")
+            try:  # never parents: a store removed meanwhile must not come back half made
+                self._staging_path.parent.mkdir(exist_ok=True)
+            except FileNotFoundError:
+                raise StoreError(f"{store.path}: the store was removed while this writer opened it") from None
+            try:
+                self._group = zarr.open_group(str(self._staging_path), mode="w-")
+            except BaseException:  # a full disk, say: the folder zarr made is ours to remove
+                shutil.rmtree(self._staging_path, ignore_errors=True)
+                self._pool.shutdown(wait=False)
+                raise
         else:  # no atomic rename: build in place, the "complete" marker comes last
             self._staging_path = None
             self._staging_rel = f"{root}/{shard_id}"
@@ -233,6 +247,10 @@ class ShardWriter:
         """Add source-specific facts to the shard's ``extra`` attributes before commit."""
         self._attrs.setdefault("extra", {}).update(facts)
 
+    def set_attributes(self, **attrs: Any) -> None:
+        """Set optional shard attributes of the format (``color_intrinsics``, ``extrinsics``) before commit."""
+        self._attrs.update(attrs)
+
     def add_object(self, frame: int, instance: int, *, pixels: int, width_m: float, thin: bool, label: str) -> None:
         """One row of the objects table, for an instance id present in `frame`."""
         o = self._objects
@@ -251,6 +269,8 @@ class ShardWriter:
         self._block = {}
         self._flushed = stop
         self._raise_pending_errors()
+        while len(self._pending) >= 2:  # backpressure: a slow disk holds the producer back, not memory
+            self._pending.pop(0).result()
         self._pending.append(self._pool.submit(self._write_block, start, stop, blocks))
 
     def _raise_pending_errors(self) -> None:
@@ -291,11 +311,15 @@ class ShardWriter:
         self._pool.shutdown(wait=True)
         for f in self._pending:
             f.result()
-        ts = self._group.create_array("timestamp_ns", shape=(self._n,), dtype="int64", chunks=(max(self._n, 1),))
+        ts = self._group.create_array(
+            "timestamp_ns", shape=(self._n,), dtype="int64", chunks=(max(self._n, 1),), compressors=CHECKSUMMED
+        )
         ts[:] = np.asarray(self._timestamps, dtype=np.int64)
         for key, values in self._steps.items():
             stacked = np.stack(values)
-            arr = self._group.create_array(key, shape=stacked.shape, dtype=stacked.dtype, chunks=stacked.shape)
+            arr = self._group.create_array(
+                key, shape=stacked.shape, dtype=stacked.dtype, chunks=stacked.shape, compressors=CHECKSUMMED
+            )
             arr[...] = stacked
         write_objects(self._group, vars(self._objects))
         self._attrs["n_frames"] = self._n
@@ -331,7 +355,14 @@ class ShardWriter:
 
 
 def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: str = fmt.SHARDS) -> None:
-    """Move a complete staging folder to ``<root>/<shard_id>`` atomically."""
+    """Move a complete staging folder to ``<root>/<shard_id>`` atomically.
+
+    Replacing takes two renames: the old shard is parked in ``.staging/`` under a name
+    holding this process's id, then the new one moved in. A writer killed between the two
+    leaves the parked copy, which the next writable open (or ``depthkit check --repair``)
+    moves back (see `depthkit.store.store.recover_parked`).
+    """
+    store.materialize()  # a new store appears with its first shard
     (store.local_path / root).mkdir(exist_ok=True)
     if not (store.local_path / root / "zarr.json").exists():
         zarr.open_group(store.group.store, path=root, mode="a")
@@ -341,7 +372,7 @@ def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: 
         if not replace:
             shutil.rmtree(staging, ignore_errors=True)
             raise ShardExistsError(f"{store.path}: shard {shard_id!r} already exists (use --replace)")
-        old = staging.parent / f"{shard_id}.replaced.{uuid.uuid4().hex[:12]}"
+        old = staging.parent / park_name(shard_id, root)
         os.rename(target, old)
     try:
         os.rename(staging, target)  # atomic; fails if another writer got there first

@@ -4,7 +4,10 @@ Latents of the episode frames (and of their mirrored images, for flipped datapoi
 from the frozen seVAE encoder, computed once and kept in the store. Datapoints are split
 into train and validation by episode, so no episode is on both sides. The run directory
 holds ``config.json``, ``metrics.csv``, ``loss.png``, ``val_steps.png`` (per horizon step:
-BCE, precision, recall, F1 at 0.5, ROC-AUC), ``last.pt`` and ``best.pt``.
+BCE, precision, recall, F1 at 0.5, ROC-AUC), ``last.pt`` and ``best.pt``. ``precision``
+``bf16`` runs the forward pass under bf16 autocast (``auto``: where the hardware multiplies
+bf16 natively); the loss, Adam's state and the checkpoints stay fp32, and the end-to-end
+ResNet-8 runs channels-last (`depthkit.models.precision`).
 """
 
 from __future__ import annotations
@@ -23,12 +26,14 @@ import torch
 
 from depthkit.episodes.build import load_datapoints
 from depthkit.episodes.latents import LATENT_ARRAYS, ensure_episode_latents
+from depthkit.errors import InputError
 from depthkit.models.cpn import CPN, CPNConfig, EndToEndCPN, cpn_loss
+from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
 from depthkit.progress import make_progress
 from depthkit.store import format as fmt
 from depthkit.store import open_store
 from depthkit.store.schema import validate
-from depthkit.train.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.train.checkpoint import MAX_MODEL_SIDE, checkpoint_field, load_checkpoint, load_weights, save_checkpoint
 from depthkit.train.plot import save_line_chart
 from depthkit.train.sevae import TrainingError
 
@@ -59,6 +64,7 @@ class CPNTrainConfig:
     end_to_end: bool = False  # the ORACLE baseline: ResNet-8 on the depth image instead of the latent
     size: str | None = None  # end-to-end input size, e.g. "135x240"; default the store's
     blind: bool = False  # ablation: the latent input is zeros, so only state and actions inform it
+    precision: str = "auto"  # auto | fp32 | bf16 autocast (loss, optimiser and checkpoints fp32)
 
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> CPNTrainConfig:
@@ -211,21 +217,47 @@ def _make_model(end_to_end: bool, size: tuple[int, int] | None, model_config: di
 def load_cpn(checkpoint: str | Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     """The CPN (or end-to-end baseline) of a checkpoint, in eval mode, and its saved state."""
     state = load_checkpoint(checkpoint, kind="cpn")
-    size = tuple(state["input_size"]) if state.get("input_size") else None
-    model = _make_model(bool(state.get("end_to_end")), size, state["model_config"])
-    model.load_state_dict(state["model"])
+    model_config = checkpoint_field(state, "model_config", checkpoint)
+    size = state.get("input_size") or None
+    sides = [*model_config.values(), *(size or ())]
+    if (
+        set(model_config) - {f.name for f in fields(CPNConfig)}
+        or (size is not None and (not isinstance(size, list | tuple) or len(size) != 2))
+        or not all(isinstance(v, int) and 0 < v <= MAX_MODEL_SIDE for v in sides)
+        or (bool(state.get("end_to_end")) and size is None)
+    ):
+        raise InputError(f"{checkpoint}: checkpoint has a malformed 'model_config' or 'input_size'")
+    try:
+        model = _make_model(bool(state.get("end_to_end")), None if size is None else (size[0], size[1]), model_config)
+    except ValueError as exc:
+        raise InputError(f"{checkpoint}: checkpoint has a malformed 'model_config' ({exc})") from None
+    load_weights(model, state.get("model"), checkpoint)
     return model.eval(), state
 
 
+def _forward(
+    model: torch.nn.Module, inputs: _Inputs, data: dict[str, torch.Tensor], rows: torch.Tensor, precision: str
+) -> torch.Tensor:
+    """Logits (B, T) in fp32 for the datapoints `rows`, the forward pass at `precision`."""
+    with autocast(precision):
+        logits = model(to_layout(inputs(rows)), data["state"][rows], data["actions"][rows])
+    return logits.float()
+
+
 def _predict(
-    model: torch.nn.Module, inputs: _Inputs, data: dict[str, torch.Tensor], idx: np.ndarray, chunk: int
+    model: torch.nn.Module,
+    inputs: _Inputs,
+    data: dict[str, torch.Tensor],
+    idx: np.ndarray,
+    chunk: int,
+    precision: str = "fp32",
 ) -> np.ndarray:
     model.eval()
     out = []
     with torch.no_grad():
         for k in range(0, len(idx), chunk):
             b = torch.from_numpy(idx[k : k + chunk])
-            out.append(torch.sigmoid(model(inputs(b), data["state"][b], data["actions"][b])).numpy())
+            out.append(torch.sigmoid(_forward(model, inputs, data, b, precision)).numpy())
     model.train()
     return np.concatenate(out) if out else np.zeros((0, data["labels"].shape[1]))
 
@@ -260,8 +292,11 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
         raise TrainingError(f"{config.store}: datapoints {config.datapoints!r} leave nothing to train on")
     inputs = _Inputs(arrays)
     data = {k: torch.from_numpy(np.ascontiguousarray(arrays[k])).float() for k in ("state", "actions", "labels")}
+    precision = resolve_precision(config.precision)
     torch.manual_seed(config.seed)
     model = _make_model(config.end_to_end, size, model_config)
+    if config.end_to_end:
+        channels_last(model)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     metrics: list[dict[str, float]] = []
     start_epoch = 0
@@ -286,7 +321,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
             total = 0.0
             for k in range(0, len(order), config.batch):
                 b = torch.from_numpy(order[k : k + config.batch])
-                loss = cpn_loss(model(inputs(b), data["state"][b], data["actions"][b]), data["labels"][b])
+                loss = cpn_loss(_forward(model, inputs, data, b, precision), data["labels"][b])
                 if not torch.isfinite(loss):
                     raise TrainingError(
                         f"{run}: loss became {float(loss)} at epoch {epoch + 1}; the last good checkpoint is {last}"
@@ -297,7 +332,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
                 total += float(loss.detach()) * len(b)
             row: dict[str, float] = {"epoch": epoch + 1, "train_bce": total / len(order)}
             if len(val_idx):
-                probs = _predict(model, inputs, data, val_idx, 256 if config.end_to_end else 4096)
+                probs = _predict(model, inputs, data, val_idx, 256 if config.end_to_end else 4096, precision)
                 labels = arrays["labels"][val_idx]
                 per = step_metrics(probs, labels)
                 const = step_metrics(np.full_like(probs, base_rate), labels)["bce"]

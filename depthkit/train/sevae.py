@@ -13,6 +13,12 @@ Run directory::
     recon_epochNNN.png   input / reconstruction / weights (thin obstacles outlined)
     last.pt              model + optimizer + metrics after the last completed epoch
 
+Images are not mirrored unless ``flip=True`` (the paper trains on them as recorded).
+``precision`` ``bf16`` runs the forward pass under bf16 autocast (``auto``: where the
+hardware multiplies bf16 natively); the loss, the parameters, Adam's state and the
+checkpoints stay fp32, and the model runs channels-last in either precision
+(`depthkit.models.precision`).
+
 Reproducibility: the torch RNG (the reparameterisation noise, and the flip augmentation in
 the loader's workers, which are seeded from it) is reset from (seed, epoch, rank) at the
 start of every epoch, the training loader is made anew each epoch (its workers start from
@@ -41,11 +47,18 @@ from depthkit.data.dataset import StoreDataset
 from depthkit.data.errors import DataError
 from depthkit.data.loader import make_loader
 from depthkit.errors import InputError
+from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
 from depthkit.models.sevae import SeVAE, parse_size, sevae_loss
 from depthkit.progress import make_progress
 from depthkit.store import open_store
 from depthkit.store.schema import validate
-from depthkit.train.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.train.checkpoint import (
+    MAX_MODEL_SIDE,
+    checkpoint_field,
+    load_checkpoint,
+    load_weights,
+    save_checkpoint,
+)
 from depthkit.train.data import prepare_batch
 from depthkit.train.plot import save_line_chart
 from depthkit.viz import colorize_depth, colorize_heat, grid, label_tile, outline, save_png
@@ -67,7 +80,7 @@ METRIC_FIELDS = [
     "lr",
 ]
 # Fields a resumed run may change; every other field must match the run's config.json.
-RESUMABLE = frozenset({"epochs", "workers", "lr", "resume"})
+RESUMABLE = frozenset({"epochs", "workers", "lr", "resume", "precision"})
 
 
 class TrainingError(InputError):
@@ -90,6 +103,8 @@ class SeVAEConfig:
     seed: int = 0
     workers: int = 2
     resume: bool = False
+    flip: bool = False  # mirror training images at random (an augmentation the paper does not use)
+    precision: str = "auto"  # auto | fp32 | bf16 (autocast; loss, optimiser and checkpoints fp32)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -190,6 +205,7 @@ def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:
         epochs=config.epochs,
         workers=config.workers,
         lr=config.lr,
+        precision=config.precision,
         resume=True,
         store=config.store,
         out=config.out,
@@ -241,10 +257,15 @@ def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:
 def load_model(checkpoint: str | Path, map_location: str | torch.device = "cpu") -> tuple[SeVAE, SeVAEConfig]:
     """The model of a checkpoint (in eval mode) and its run's config."""
     state = load_checkpoint(checkpoint, map_location)
-    config = SeVAEConfig.from_json(dict(state["config"]))
-    h, w = parse_size(config.size or "")
+    try:
+        config = SeVAEConfig.from_json(dict(checkpoint_field(state, "config", checkpoint)))
+        h, w = parse_size(config.size if isinstance(config.size, str) else "")
+    except (TypeError, InputError) as exc:
+        raise InputError(f"{checkpoint}: checkpoint has a malformed 'config' ({exc})") from None
+    if max(h, w) > MAX_MODEL_SIDE:
+        raise InputError(f"{checkpoint}: checkpoint's model size {h}x{w} exceeds {MAX_MODEL_SIDE} pixels a side")
     model = SeVAE(h, w)
-    model.load_state_dict(state["model"])
+    load_weights(model, state.get("model"), checkpoint)
     model.eval()
     return model.to(map_location), config
 
@@ -264,13 +285,16 @@ def _evaluate(
     beta: float,
     vanilla: bool,
     distributed: bool,
+    precision: str = "fp32",
 ) -> tuple[float, float, float]:
     model.eval()
     sums = [0.0, 0.0, 0.0, 0.0]
     with torch.no_grad():
         for batch in loader:
             x, valid, weight = prepare_batch(batch, size, device)
-            logits, mu, logvar = model(x)
+            with autocast(precision, device):
+                logits, mu, logvar = model(to_layout(x))
+            logits, mu, logvar = logits.float(), mu.float(), logvar.float()
             terms = sevae_loss(logits, x, valid, None if vanilla else weight, mu, logvar, beta)
             n = x.shape[0]
             sums = [
@@ -317,8 +341,10 @@ def _train(
     if not is_main:
         say = _silent
 
+    precision = resolve_precision(config.precision, device)
     torch.manual_seed(config.seed)
     model = SeVAE(*size).to(device)
+    channels_last(model)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     start_epoch = 0
     metrics: list[dict[str, float]] = []
@@ -338,7 +364,7 @@ def _train(
     if distributed:
         net = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
 
-    train_ds = StoreDataset(config.store, config.split, "train", flip=True)
+    train_ds = StoreDataset(config.store, config.split, "train", flip=config.flip)
     val_ds: StoreDataset | None = None
     if config.split is not None:  # without a split every frame is a training frame
         try:
@@ -356,7 +382,7 @@ def _train(
     show = [show_ds[i] for i in _montage_frames(show_ds)] if is_main else []
     say(
         f"training {'vanilla VAE' if config.vanilla else 'seVAE'} at {config.size} on {len(train_ds)} frames"
-        f"{'' if val_ds is None else f' (val {len(val_ds)})'}, {world} process(es), {device}"
+        f"{'' if val_ds is None else f' (val {len(val_ds)})'}, {world} process(es), {device}, {precision}"
     )
 
     last = run / LAST
@@ -380,8 +406,10 @@ def _train(
             t0 = time.perf_counter()
             for step, batch in enumerate(train_loader):
                 x, valid, weight = prepare_batch(batch, size, device)
-                logits, mu, logvar = net(x)
-                terms = sevae_loss(logits, x, valid, None if config.vanilla else weight, mu, logvar, config.beta)
+                with autocast(precision, device):
+                    logits, mu, logvar = net(to_layout(x))
+                nu = None if config.vanilla else weight
+                terms = sevae_loss(logits.float(), x, valid, nu, mu.float(), logvar.float(), config.beta)
                 if not _all_finite(terms.total, distributed):
                     raise TrainingError(_nan_message(run, last, metrics, float(terms.total.detach()), epoch, step))
                 optimizer.zero_grad(set_to_none=True)
@@ -401,7 +429,7 @@ def _train(
             v_total, v_recon, v_kl = (
                 (math.nan, math.nan, math.nan)
                 if val_loader is None
-                else _evaluate(net, val_loader, size, device, config.beta, config.vanilla, distributed)
+                else _evaluate(net, val_loader, size, device, config.beta, config.vanilla, distributed, precision)
             )
             row = {
                 "epoch": float(epoch + 1),

@@ -94,3 +94,16 @@ def test_batched_rollout_is_the_step_by_step_flight() -> None:
             want = np.stack([p.position for p in path[::10]] + [path[-1].position])
             np.testing.assert_allclose(got[k, step], want, atol=1e-5)
             s = path[-1]
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 5.0, 11.5, -8.0, 30.0])
+def test_primitive_library_has_one_level_row_at_any_pitch(pitch_deg: float) -> None:
+    lib = PrimitiveLibrary()
+    _yaw, elev = lib.angles(np.radians(pitch_deg))
+    rows = elev.reshape(lib.n_elevation, lib.n_yaw)[:, 0]
+    assert (rows == 0.0).sum() == 1  # v_z = 0 in exactly one row
+    assert np.all(np.diff(rows) > 0)  # still ordered from descending to climbing
+    seqs = lib.sequences(1.0, 15, np.radians(pitch_deg))
+    assert (seqs[:, 0, 2] == 0.0).sum() == lib.n_yaw
+    plain = PrimitiveLibrary(level_row=False).angles(np.radians(pitch_deg))[1].reshape(lib.n_elevation, -1)[:, 0]
+    assert (np.abs(plain - rows) > 1e-12).sum() == 1  # only that row differs from the plain grid

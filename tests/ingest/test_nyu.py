@@ -79,7 +79,12 @@ def test_orientation_units_crop_and_intrinsics(ingested: Store, source: dict[str
     assert sorted(s.n_frames for s in shards) == [1, 3]
     intr = shards[0].intrinsics
     assert intr == fit_intrinsics(REGION, (427, 561), (270, 480), "crop")
-    assert shards[0].attrs["geometry"] == {"source_size": [427, 561], "fit": "crop", "resample": "mindepth"}
+    assert shards[0].attrs["geometry"] == {
+        "source_size": [427, 561],
+        "fit": "crop",
+        "resample": "mindepth",
+        "far": "clip",
+    }
     vv, uu = np.mgrid[0:270, 0:480]
     # where each stored pixel should come from, by the stored intrinsics and NYU's
     want_col = (uu - intr.cx) / intr.fx * NYU_INTRINSICS.fx + NYU_INTRINSICS.cx
@@ -276,3 +281,26 @@ def test_library_raises_ingest_error(tmp_path: Path) -> None:
     with pytest.raises(IngestError, match=str(text)):
         ingest_nyu(tmp_path / "s.zarr", text)
     assert not (tmp_path / "s.zarr").exists()
+
+
+def test_far_depth_clipped_by_default_or_invalid(demo_mat: Path, tmp_path: Path) -> None:
+    """In a store whose range ends at 3 m, NYU depth beyond it is clipped and valid, or invalid."""
+    from depthkit.store import create_store
+
+    got = {}
+    for far in ("clip", "invalid"):
+        store = create_store(tmp_path / f"{far}.zarr", height=270, width=480, max_depth_m=3.0)
+        ingest_nyu(store, demo_mat, far=far)  # type: ignore[arg-type]
+        assert all(s.attrs["geometry"]["far"] == far for s in store.shards())
+        got[far] = _frames(store)
+    beyond_any = False
+    for (_, clip), (_, inval) in zip(got["clip"], got["invalid"], strict=True):
+        extra = clip["valid"] & ~inval["valid"]
+        assert not (inval["valid"] & ~clip["valid"]).any()  # clipping only adds valid pixels
+        assert (clip["depth"][extra] == 3000).all()  # exactly the store's maximum
+        both = inval["valid"]
+        np.testing.assert_array_equal(clip["depth"][both], inval["depth"][both])
+        assert (clip["depth"][~clip["valid"]] == 0).all()
+        beyond_any |= bool(extra.any())
+    assert beyond_any
+    assert not all(f["valid"].all() for _, f in got["clip"])  # holes (sensor zeros) stay invalid

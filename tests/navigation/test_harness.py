@@ -98,3 +98,27 @@ def test_goal_direction_holds_the_flight_height() -> None:
     level, low, high = goal_direction(1.5, cfg), goal_direction(0.5, cfg), goal_direction(3.0, cfg)
     assert np.allclose(level, [1.0, 0.0, 0.0])
     assert low[2] > 0 > high[2] and np.isclose(np.linalg.norm(low), 1.0)
+
+
+def test_flight_checks_the_last_substep_as_collection_does(renderer) -> None:
+    """A wall touched only at the very end of the first action step ends the run at that step."""
+    from depthkit.episodes.collect import step_collision
+    from depthkit.episodes.dynamics import Robot
+    from depthkit.planning.planner import Planner, PlannerConfig
+
+    cfg = NavConfig(distance_m=20.0, speed=1.5)
+    start = RobotState(position=np.array([0.0, 0.0, cfg.height_m]))
+    pcfg = PlannerConfig(speed=cfg.speed, horizon=cfg.timing.horizon, threshold=cfg.threshold)
+    scorer = ignore_obstacles_scorer()
+    decision = Planner(scorer, pcfg).decide(start.partial(), np.array([1.0, 0.0, 0.0]), start.yaw)
+    path = np.stack([s.position for s in Robot(cfg.robot, cfg.timing).act(start, decision.action)])
+    end, last_frame = path[-1], path[:: cfg.timing.substeps_per_frame][-1]
+    face = end[0] + cfg.robot.radius - 0.005
+    assert last_frame[0] + cfg.robot.radius < face  # the frame substeps alone would miss it
+    wall = WorldObject(1, "wall", 0.3, False, (Box((face + 0.15, 0.0, 3.0), EYE, (0.15, 10.0, 3.0)),))
+    world = World("wall", WorldConfig(), (wall,), ((-5.0, -20.0, 0.0), (40.0, 20.0, 6.0)))
+    hit = step_collision(world, path, cfg.timing.substeps_per_frame, cfg.robot.radius)
+    assert hit is not None and np.allclose(hit, end)
+    result = fly_course(world, lambda pose, depth: scorer, lambda p: renderer.render(world, p), cfg, start)
+    assert result.outcome == "collision" and result.decisions == 1
+    np.testing.assert_allclose(result.collision_point, end, atol=1e-9)

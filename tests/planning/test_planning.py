@@ -111,3 +111,22 @@ def test_neighbours_keep_the_choice_away_from_the_edge_of_the_safe_set() -> None
     # nothing survives the margin: the plain safe set is used
     blocked = np.array([0.0, 5.0, 0.0, 5.0, 0.0, 5.0, 0.0])
     assert select(blocked, yaw, np.zeros(7), 0.0, 0.0, threshold=0.5, neighbours=1, n_yaw=7) in (2, 4)
+
+
+@pytest.mark.parametrize("pitch", [0.2, -0.15])
+def test_goal_alignment_uses_the_flown_elevation_when_pitched(pitch: float) -> None:
+    """Every primitive safe, a level goal: the planner flies level, whatever the camera's pitch."""
+    cfg = PlannerConfig()
+    planner = Planner(lambda s, q: np.zeros((len(s), len(q), q.shape[1])), cfg)
+    state = np.array([0.0, 0.0, 0.0, 0.0, 0.0, pitch])
+    d = planner.decide(state, goal_direction=np.array([1.0, 0.0, 0.0]), yaw=0.0)
+    assert not d.dead_end
+    flown = np.degrees(np.arcsin(d.action[2] / np.linalg.norm(d.action[:3])))
+    assert abs(flown) < 1e-6 and abs(d.action[3]) < np.radians(2)
+    # the same with the plain grid: the flown elevation nearest the goal's, not the camera-relative one
+    plain = Planner(planner.scorer, PlannerConfig(library=type(cfg.library)(level_row=False)))
+    d = plain.decide(state, goal_direction=np.array([1.0, 0.0, 0.0]), yaw=0.0)
+    flown = np.degrees(np.arcsin(d.action[2] / np.linalg.norm(d.action[:3])))
+    _, elev = plain.config.library.angles(pitch)
+    assert abs(flown) == pytest.approx(np.degrees(np.abs(elev).min()), abs=1e-3)
+    assert abs(flown) < 3.0

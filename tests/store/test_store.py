@@ -25,7 +25,7 @@ def write_shard(store, shard_id: str, n: int, rng: np.random.Generator, color: b
     h, w = store.meta.height, store.meta.width
     depth = rng.uniform(0.2, 9.0, (n, h, w)).astype(np.float32)
     depth[:, :3, :] = 0.0  # invalid rows
-    inst = rng.integers(0, 4, (n, h, w)).astype(np.uint16)
+    inst = rng.integers(0, 3, (n, h, w)).astype(np.uint16)  # every id has its objects row
     rgb = rng.integers(0, 256, (n, h, w, 3)).astype(np.uint8)
     with ShardWriter(
         store,
@@ -207,6 +207,7 @@ def test_summary_counts(tmp_path: Path, rng) -> None:
 
 
 def test_migrate_current_store_is_a_no_op_and_newer_is_refused(tmp_path: Path) -> None:
+    from depthkit.store import VERSION
     from depthkit.store.migrate import migrate
 
     create_store(tmp_path / "s.zarr")
@@ -214,6 +215,6 @@ def test_migrate_current_store_is_a_no_op_and_newer_is_refused(tmp_path: Path) -
     assert migrate(tmp_path / "s.zarr") == []
     assert tree_digest(tmp_path / "s.zarr") == before
     g = zarr.open_group(str(tmp_path / "s.zarr"), mode="r+")
-    g.attrs["depthkit"] = dict(g.attrs["depthkit"]) | {"version": 2}
+    g.attrs["depthkit"] = dict(g.attrs["depthkit"]) | {"version": VERSION + 1}
     with pytest.raises(StoreVersionError):
         migrate(tmp_path / "s.zarr")

@@ -156,3 +156,25 @@ def test_export_model_writes_the_cpn_as_onnx(episode_store: Path, trained: Train
     with torch.no_grad():
         ref = torch.sigmoid(model(*(torch.from_numpy(v) for v in x.values()))).numpy()
     np.testing.assert_allclose(got, ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("end_to_end", [False, True])
+def test_bf16_cpn_training_keeps_checkpoints_fp32(episode_store: Path, tmp_path: Path, end_to_end: bool) -> None:
+    run = train_cpn(
+        CPNTrainConfig(
+            store=str(episode_store),
+            datapoints="default",
+            vae=None,
+            out=str(tmp_path / "p"),
+            epochs=1,
+            batch=16,
+            blind=not end_to_end,
+            end_to_end=end_to_end,
+            size="135x240" if end_to_end else None,
+            precision="bf16",
+        )
+    )
+    state = load_checkpoint(run / "last.pt", kind="cpn")
+    assert state["config"]["precision"] == "bf16"
+    assert all(t.dtype == torch.float32 for t in state["model"].values() if t.is_floating_point())
+    assert math.isfinite(state["metrics"][-1]["train_bce"])

@@ -18,7 +18,6 @@ If a file turns out bad part way, the shards this run committed are removed agai
 from __future__ import annotations
 
 import os
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ import numpy as np
 
 from depthkit.errors import DepthkitError
 from depthkit.geometry import Fit, Intrinsics, fit_frame, fit_intrinsics
-from depthkit.ingest.common import config_sha256, file_sha256, shard_id_for
+from depthkit.ingest.common import FAR_MODES, Far, apply_far, config_sha256, file_sha256, shard_id_for
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.nyu.mat import VALID_COLS, VALID_ROWS, LabeledFile, RawFrame, parse_frames, read_splits
 from depthkit.label.width import measure_width_m
@@ -94,29 +93,6 @@ class NyuIngestResult:
     scenes: int = 0
 
 
-def _new_local_store(store: str | os.PathLike[str]) -> tuple[Path, bool] | None:
-    """(path, existed as an empty folder) when ingesting will create this local store, else None."""
-    spath = str(store)
-    if "://" in spath and not spath.startswith("file://"):
-        return None
-    local = Path(spath.removeprefix("file://"))
-    if (local / "zarr.json").exists():
-        return None
-    return local, local.exists()
-
-
-def _remove_new_store(path: Path, existed: bool) -> None:
-    """Undo the creation of a store this run made (it holds no shards)."""
-    if not existed:
-        shutil.rmtree(path, ignore_errors=True)
-        return
-    for child in path.iterdir():
-        if child.is_dir():
-            shutil.rmtree(child, ignore_errors=True)
-        else:
-            child.unlink(missing_ok=True)
-
-
 def _scene_plan(scenes: list[str], start: int, stop: int) -> dict[str, list[int]]:
     plan: dict[str, list[int]] = {}
     for i in range(start, stop):
@@ -133,12 +109,15 @@ def ingest_nyu(
     fit: Fit = "crop",
     frames: str | None = None,
     replace: bool = False,
+    far: Far = "clip",
 ) -> NyuIngestResult:
     """Ingest `mat` (``nyu_depth_v2_labeled.mat``) into `store`; on a bad file nothing is left behind."""
     if depth not in ("raw", "filled"):
         raise IngestError(f"{mat}: depth must be 'raw' or 'filled', got {depth!r}")
     if fit not in ("crop", "stretch"):
         raise IngestError(f"{mat}: fit must be 'crop' or 'stretch', got {fit!r}")
+    if far not in FAR_MODES:
+        raise IngestError(f"{mat}: far must be 'clip' or 'invalid', got {far!r}")
     mat_path = Path(mat)
     splits_path = Path(splits) if splits is not None else None
     with LabeledFile(mat_path) as src:
@@ -146,10 +125,9 @@ def ingest_nyu(
         split = read_splits(splits_path, src.n_frames) if splits_path is not None else None
         frame_range = f"{start}:{stop}"
         sha = file_sha256(mat_path)
-        new_store = None if isinstance(store, Store) else _new_local_store(store)
         st = store if isinstance(store, Store) else create_store(store, exist_ok=True)
         st.require_writable()
-        facts: dict[str, Any] = {"frames": frame_range, "depth": depth, "fit": fit}
+        facts: dict[str, Any] = {"frames": frame_range, "depth": depth, "fit": fit, "far": far}
         run_hash = config_sha256({"sha256": sha, **facts})
         existing = set(st.find_source(sha, **facts))
         plan = _scene_plan(src.scenes, start, stop)
@@ -196,7 +174,7 @@ def ingest_nyu(
                         with_color=True,
                         replace=replace,
                         extra=extra,
-                        geometry={"source_size": list(src_hw), "fit": fit, "resample": "mindepth"},
+                        geometry={"source_size": list(src_hw), "fit": fit, "resample": "mindepth", "far": far},
                     )
                     with writer:
                         for i in idx:
@@ -205,8 +183,9 @@ def ingest_nyu(
                                 f = prepare_frame(raw, src.class_names, out_hw, depth=depth, fit=fit)
                             except DepthkitError as exc:
                                 raise IngestError(f"{mat_path}: frame {i}: {exc}") from None
+                            depth_m = apply_far(f.depth_m, st.meta.max_depth_m, far)
                             j = writer.append(
-                                f.depth_m, timestamp_ns=i, valid=f.valid, instances=f.instances, color=f.color
+                                depth_m, timestamp_ns=i, valid=f.valid, instances=f.instances, color=f.color
                             )
                             for inst, pixels, width, label in f.objects:
                                 writer.add_object(j, inst, pixels=pixels, width_m=width, thin=False, label=label)
@@ -215,10 +194,10 @@ def ingest_nyu(
                             progress.update(task, advance=1, rate=f"{rate:.1f} frames/s")
                         writer.commit()
                     result.written.append(sid)
-        except DepthkitError:
+        except DepthkitError:  # all or nothing
             for sid in result.written:
                 st.remove_shard(sid)
-            if new_store is not None and not st.shard_ids():
-                _remove_new_store(*new_store)
+            if st is not store:  # a store this run created goes too, unless another writer uses it
+                st.discard_if_unused()
             raise
     return result

@@ -21,6 +21,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from depthkit.ingest.ros.imagecheck import ImageCheckError, check_image_size, check_jpeg, check_png
+
 __all__ = [
     "DEPTH_ENCODINGS",
     "CompressedMsg",
@@ -212,6 +214,8 @@ def decode_rvl(data: bytes | memoryview, n_pixels: int) -> np.ndarray:
     but the last), read from the high nibble of little-endian 32-bit words. The values form
     (zeros, nonzeros, zigzag delta x nonzeros) groups; deltas accumulate across groups.
     """
+    if n_pixels == 0:
+        return np.zeros(0, np.uint16)
     buf = bytes(data)
     if len(buf) % 4:
         buf += b"\x00" * (-len(buf) % 4)
@@ -255,9 +259,23 @@ def decode_rvl(data: bytes | memoryview, n_pixels: int) -> np.ndarray:
     return out
 
 
-def _imdecode(data: bytes | memoryview, flags: int) -> np.ndarray:
+def _imdecode(data: bytes | memoryview, flags: int, *, depth: bool = False) -> np.ndarray:
+    """PNG/JPEG bytes -> image, after checking the declared size against the message (see `imagecheck`)."""
+    head = bytes(data[:4])
+    try:
+        if head.startswith(b"\x89PNG"):
+            check_png(data, bit_depth=16 if depth else None, gray=True if depth else None)
+        elif head.startswith(b"\xff\xd8") and not depth:
+            check_jpeg(data)
+        else:
+            raise ImageCheckError("image data is not a PNG" + ("" if depth else " or JPEG"))
+    except ImageCheckError as exc:
+        raise DecodeError(str(exc)) from None
     arr = np.frombuffer(data, dtype=np.uint8)
-    img = cv2.imdecode(arr, flags) if len(arr) else None
+    try:
+        img = cv2.imdecode(arr, flags)
+    except cv2.error as exc:
+        raise DecodeError(f"image data is not decodable ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
         raise DecodeError("image data is not a decodable PNG/JPEG")
     return img
@@ -277,15 +295,17 @@ def decode_compressed_depth(msg: CompressedMsg) -> tuple[np.ndarray, str]:
     _, quant_a, quant_b = struct.unpack("<iff", data[:12])
     body = data[12:]
     if method == "png":
-        q = _imdecode(body, cv2.IMREAD_UNCHANGED)
+        q = _imdecode(body, cv2.IMREAD_UNCHANGED, depth=True)
         if q.ndim != 2 or q.dtype != np.uint16:
             raise DecodeError(f"compressedDepth PNG is {q.dtype} with shape {q.shape}, expected 16-bit single channel")
     else:
         if len(body) < 8:
             raise DecodeError("compressedDepth RVL data lacks its size")
         cols, rows = _U32.unpack(body[:4])[0], _U32.unpack(body[4:8])[0]
-        if rows == 0 or cols == 0 or rows * cols > 50 * len(body):
-            raise DecodeError(f"compressedDepth RVL reports an impossible size {cols}x{rows}")
+        try:  # RVL has no ratio to check: an all-zero frame of any size is 4 bytes
+            check_image_size(cols, rows, "compressedDepth RVL")
+        except ImageCheckError as exc:
+            raise DecodeError(str(exc)) from None
         q = decode_rvl(body[8:], rows * cols).reshape(rows, cols)
     if raw_encoding == "32FC1":
         qf = q.astype(np.float32)

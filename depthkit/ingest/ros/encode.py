@@ -27,19 +27,26 @@ __all__ = [
     "encode_rvl",
     "float32_msg",
     "image_msg",
+    "pointcloud_msg",
+    "quaternion",
     "stream_info_msg",
+    "tf_message",
+    "transform_msg",
     "typestore_for",
 ]
 
 RosVersion = Literal[1, 2]
 STREAM_INFO_MSG = "uint32 fps\nstring encoding\nbool is_recommended\n"
+TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
 
 
 @lru_cache(maxsize=2)
 def typestore_for(version: RosVersion) -> Typestore:
-    """The standard types of ROS1 Noetic or ROS2 Humble, plus ``realsense_msgs/msg/StreamInfo``."""
+    """The standard types of ROS1 Noetic or ROS2 Humble, plus StreamInfo and ``tf2_msgs/msg/TFMessage``."""
     store = get_typestore(Stores.ROS1_NOETIC if version == 1 else Stores.ROS2_HUMBLE)
     store.register(get_types_from_msg(STREAM_INFO_MSG, "realsense_msgs/msg/StreamInfo"))
+    if "tf2_msgs/msg/TFMessage" not in store.fielddefs:
+        store.register(get_types_from_msg(TF_MESSAGE_MSG, "tf2_msgs/msg/TFMessage"))
     return store
 
 
@@ -78,12 +85,13 @@ def camera_info_msg(
     height: int,
     k: tuple[float, float, float, float],
     distortion_model: str = "plumb_bob",
+    frame_id: str = "camera",
 ) -> Any:
     fx, fy, cx, cy = k
     kmat = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], dtype=np.float64)
     proj = np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], dtype=np.float64)
     fields: dict[str, Any] = {
-        "header": _header(ts, stamp_ns, version),
+        "header": _header(ts, stamp_ns, version, frame_id),
         "height": height,
         "width": width,
         "distortion_model": distortion_model,
@@ -97,6 +105,74 @@ def camera_info_msg(
     values = (np.zeros(5), kmat, np.eye(3).ravel(), proj)
     fields.update(dict(zip(names, values, strict=True)))
     return ts.types["sensor_msgs/msg/CameraInfo"](**fields)
+
+
+def quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method: the largest diagonal term first)."""
+    m = np.asarray(rotation, dtype=np.float64)
+    tr = float(np.trace(m))
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
+        v = [0.0, 0.0, 0.0]
+        v[i] = 0.25 * s
+        v[j] = (m[j, i] + m[i, j]) / s
+        v[k] = (m[k, i] + m[i, k]) / s
+        q = (v[0], v[1], v[2], (m[k, j] - m[j, k]) / s)
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+
+
+def transform_msg(ts: Typestore, rotation: np.ndarray, translation: np.ndarray) -> Any:
+    """geometry_msgs/Transform of ``p_to = rotation @ p_from + translation``."""
+    x, y, z, w = quaternion(rotation)
+    t = [float(v) for v in np.asarray(translation).ravel()]
+    return ts.types["geometry_msgs/msg/Transform"](
+        translation=ts.types["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
+        rotation=ts.types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+    )
+
+
+def tf_message(
+    ts: Typestore, version: RosVersion, stamp_ns: int, edges: list[tuple[str, str, np.ndarray, np.ndarray]]
+) -> Any:
+    """tf2_msgs/TFMessage of (parent, child, rotation, translation): each child's pose in its parent."""
+    stamped = ts.types["geometry_msgs/msg/TransformStamped"]
+    transforms = [
+        stamped(header=_header(ts, stamp_ns, version, parent), child_frame_id=child, transform=transform_msg(ts, r, t))
+        for parent, child, r, t in edges
+    ]
+    return ts.types["tf2_msgs/msg/TFMessage"](transforms=transforms)
+
+
+def pointcloud_msg(
+    ts: Typestore, version: RosVersion, stamp_ns: int, depth_m: np.ndarray, k: tuple[float, float, float, float]
+) -> Any:
+    """An organised sensor_msgs/PointCloud2 of a depth image (x, y, z float32, 16-byte points, NaN invalid)."""
+    fx, fy, cx, cy = k
+    h, w = depth_m.shape
+    z = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, np.nan).astype(np.float32)
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    points = np.zeros((h, w, 4), np.float32)
+    points[..., 0] = (u - np.float32(cx)) / np.float32(fx) * z
+    points[..., 1] = (v - np.float32(cy)) / np.float32(fy) * z
+    points[..., 2] = z
+    field = ts.types["sensor_msgs/msg/PointField"]
+    fields = [field(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")]
+    return ts.types["sensor_msgs/msg/PointCloud2"](
+        header=_header(ts, stamp_ns, version, "camera_depth_optical_frame"),
+        height=h,
+        width=w,
+        fields=fields,
+        is_bigendian=False,
+        point_step=16,
+        row_step=16 * w,
+        data=points.view(np.uint8).ravel(),
+        is_dense=False,
+    )
 
 
 def float32_msg(ts: Typestore, value: float) -> Any:

@@ -10,12 +10,14 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.geometry import fit_depth, fit_image
+from depthkit.geometry import fit_depth
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros import decode as dec
 from depthkit.ingest.ros.options import IngestOptions
-from depthkit.ingest.ros.plan import Plan, stamp_or_log_time
+from depthkit.ingest.ros.plan import Plan, Static, stamp_or_log_time
+from depthkit.ingest.ros.pointcloud import POINTCLOUD2, decode_cloud
 from depthkit.ingest.ros.reader import Recording
+from depthkit.ingest.ros.registration import ColorRegistration
 from depthkit.ingest.ros.topics import IMAGE, Streams
 from depthkit.store import Store
 
@@ -50,7 +52,15 @@ class Frame:
 class FramePass:
     """State of one recording's main pass."""
 
-    def __init__(self, store: Store, path: Path, rec: Recording, streams: Streams, opts: IngestOptions) -> None:
+    def __init__(
+        self,
+        store: Store,
+        path: Path,
+        rec: Recording,
+        streams: Streams,
+        opts: IngestOptions,
+        static: Static | None = None,
+    ) -> None:
         self.store = store
         self.path = path
         self.rec = rec
@@ -61,6 +71,9 @@ class FramePass:
         self.color_size: tuple[int, int] | None = None
         self.encoding: str | None = None
         self.units_seen: set[float] = set()
+        self.skipped: list[tuple[int, int, str]] = []  # bad depth frames: (index, stamp ns, why)
+        self.color_skipped = 0  # bad colour frames, stored as black
+        self.registration = ColorRegistration(path, streams, opts, static, self.hw)
 
     def frames(self, plan: Plan, units: float) -> Iterator[tuple[Frame, np.ndarray | None]]:
         """Fitted frames in order, each with its fitted colour (or None)."""
@@ -79,18 +92,44 @@ class FramePass:
         for topic, log_ns, raw in self.rec.messages(topics):
             if topic == depth_t.topic:
                 i, di = di, di + 1
-                if i in wanted:
-                    pending.append(self._depth(i, raw, log_ns, units, plan.color_of.get(i)))
+                if i in wanted and (frame := self._depth(i, raw, log_ns, units, plan.color_of.get(i))) is not None:
+                    pending.append(frame)
             else:
                 j, ci = ci, ci + 1
                 if j in last_use:
                     cache[j] = self._color(j, raw)
             while pending and (pending[0].color_index is None or pending[0].color_index in cache):
-                yield self._pop(pending, cache, last_use, self.hw)
+                yield self._registered(*self._pop(pending, cache, last_use, self.hw))
             if di > stop and not pending:
                 return
         while pending:
-            yield self._pop(pending, cache, last_use, self.hw)
+            yield self._registered(*self._pop(pending, cache, last_use, self.hw))
+
+    def _registered(self, frame: Frame, color: np.ndarray | None) -> tuple[Frame, np.ndarray | None]:
+        return frame, self.registration.apply(frame.depth_m, color, self.size, self.color_size)
+
+    def facts(self) -> dict[str, Any]:
+        """``extra`` facts of this pass: colour frame, point-cloud source, recovery."""
+        out = self.registration.extra(self.color_size is not None)
+        if self.streams.depth.msgtype == POINTCLOUD2:
+            out["depth_transport"] = "pointcloud2"
+            out["depth_units_m"], out["depth_units_from"] = None, "metres"
+            static = self.registration.static
+            if self.opts.intrinsics is None and static is not None and static.intrinsics_from:
+                out["intrinsics_from"] = static.intrinsics_from
+        if self.rec.recovered:
+            out["recovered"] = True
+            out["frames_recovered"] = self.streams.depth.count
+        return out
+
+    def notes(self) -> list[str]:
+        """Lines for the ingest summary: which frame colour and depth are in, recovery."""
+        recovered = [f"recovered: {self.streams.depth.count} depth messages read"] if self.rec.recovered else []
+        return self.registration.notes(self.color_size is not None) + recovered
+
+    def attributes(self) -> dict[str, Any]:
+        """Shard attributes beside ``intrinsics``: ``color_intrinsics``, ``extrinsics``."""
+        return self.registration.attributes(self.size, self.color_size)
 
     @staticmethod
     def _pop(
@@ -104,20 +143,33 @@ class FramePass:
             cache.pop(frame.color_index, None)
         return frame, color if color is not None else np.zeros((*hw, 3), np.uint8)
 
-    def _depth(self, i: int, raw: bytes | memoryview, log_ns: int, units: float, color: int | None) -> Frame:
-        topic = self.streams.depth.topic
+    def _bad_depth(self, i: int, raw: bytes | memoryview, log_ns: int, why: str) -> None:
+        """A depth message that cannot become a frame: fatal with ``--bad-frames fail``, else recorded."""
+        if self.opts.bad_frames == "fail":
+            raise IngestError(f"{self.path}: {self.streams.depth.topic} frame {i}: {why}")
         try:
-            stamp, arr, encoding, frame_units = decode_depth(raw, self.streams.depth.msgtype, self.rec.serialization)
+            stamp = stamp_or_log_time(dec.parse_stamp(raw, self.rec.serialization), log_ns)
+        except dec.DecodeError:
+            stamp = log_ns
+        self.skipped.append((i, stamp, why))
+
+    def _depth(self, i: int, raw: bytes | memoryview, log_ns: int, units: float, color: int | None) -> Frame | None:
+        try:
+            msgtype = self.streams.depth.msgtype
+            if msgtype == POINTCLOUD2:
+                stamp, arr, encoding, frame_units = decode_cloud(self.rec, raw)
+            else:
+                stamp, arr, encoding, frame_units = decode_depth(raw, msgtype, self.rec.serialization)
         except dec.DecodeError as exc:
-            raise IngestError(f"{self.path}: {topic} frame {i}: {exc}") from None
+            self._bad_depth(i, raw, log_ns, str(exc))
+            return None
         size = (int(arr.shape[0]), int(arr.shape[1]))
         if self.size is None:
             self.size, self.encoding = size, encoding
         elif size != self.size:
-            raise IngestError(
-                f"{self.path}: {topic} frame {i} is {size[1]}x{size[0]}, earlier frames are "
-                f"{self.size[1]}x{self.size[0]} (size changes mid-recording)"
-            )
+            why = f"{size[1]}x{size[0]}, earlier frames {self.size[1]}x{self.size[0]} (size changes mid-recording)"
+            self._bad_depth(i, raw, log_ns, why)
+            return None
         fitted = fit_depth(arr, self.hw, fit=self.opts.fit)
         if arr.dtype == np.uint16:
             per_frame = self.opts.depth_units_m is None and frame_units is not None and frame_units > 0
@@ -133,13 +185,19 @@ class FramePass:
         try:
             rgb = decode_color(raw, self.streams.color.msgtype, self.rec.serialization)
         except dec.DecodeError as exc:
-            raise IngestError(f"{self.path}: {self.streams.color.topic} frame {j}: {exc}") from None
+            return self._bad_color(j, str(exc))
         size = (int(rgb.shape[0]), int(rgb.shape[1]))
         if self.color_size is None:
             self.color_size = size
         elif size != self.color_size:
-            raise IngestError(
-                f"{self.path}: {self.streams.color.topic} frame {j} is {size[1]}x{size[0]}, earlier frames are "
-                f"{self.color_size[1]}x{self.color_size[0]} (size changes mid-recording)"
-            )
-        return np.ascontiguousarray(fit_image(rgb, self.hw, fit=self.opts.fit))
+            why = f"{size[1]}x{size[0]}, earlier frames {self.color_size[1]}x{self.color_size[0]}"
+            return self._bad_color(j, f"{why} (size changes mid-recording)")
+        return self.registration.prepare(rgb)
+
+    def _bad_color(self, j: int, why: str) -> np.ndarray:
+        """A colour message that cannot be read: fatal with ``--bad-frames fail``, else black."""
+        assert self.streams.color is not None
+        if self.opts.bad_frames == "fail":
+            raise IngestError(f"{self.path}: {self.streams.color.topic} frame {j}: {why}")
+        self.color_skipped += 1
+        return np.zeros((*self.hw, 3), np.uint8)

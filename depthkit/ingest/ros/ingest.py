@@ -4,8 +4,9 @@ Depth frames are read, decoded and reduced to the store size by the closest vali
 output pixel (`depthkit.geometry.fit_depth`, in raw sensor units before scaling to metres)
 in one worker thread; the shard writer quantises them and compresses and writes in another,
 and the recording's sha256 is computed in a third, so an ingest runs at the pace of its
-slowest stage. Invalid pixels: 0, NaN, inf, and depth beyond the store's ``max_depth_m``,
-which the writer marks invalid (not clipped).
+slowest stage. Invalid pixels: 0, NaN and inf. Depth beyond the store's ``max_depth_m`` is
+clipped to it and valid (``far="clip"``, the default, as the authors did) or marked invalid
+by the writer (``far="invalid"``); `depthkit.ingest.common.apply_far` is the rule.
 
 Colour, where recorded, is paired with each depth frame by the nearest header stamp within
 half a frame period (the depth stream's, from its StreamInfo fps or the median stamp
@@ -18,22 +19,23 @@ from __future__ import annotations
 
 import contextlib
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from depthkit.errors import ShardExistsError
 from depthkit.geometry import Intrinsics, fit_intrinsics
-from depthkit.ingest.common import shard_id_for
+from depthkit.ingest.common import apply_far, shard_id_for
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros.frames import FramePass
 from depthkit.ingest.ros.options import DEFAULT_DEPTH_UNITS_M, IngestOptions, IngestResult, parse_intrinsics
-from depthkit.ingest.ros.pipeline import ProgressBars, SourceHash, prefetch
+from depthkit.ingest.ros.pipeline import SourceHash, prefetch
 from depthkit.ingest.ros.plan import Plan, Static, plan_frames, read_static
-from depthkit.ingest.ros.reader import Recording, open_recording, recording_paths
+from depthkit.ingest.ros.reader import Recording, open_recording
 from depthkit.ingest.ros.topics import IMAGE, Streams, find_streams
 from depthkit.store import ShardWriter, Source, Store
 
-__all__ = ["IngestOptions", "IngestResult", "ingest_many", "ingest_recording", "parse_intrinsics"]
+__all__ = ["IngestOptions", "IngestResult", "ingest_recording", "parse_intrinsics"]
 
 
 def _source_intrinsics(
@@ -102,6 +104,12 @@ def _late_extra(extra: dict[str, Any], state: FramePass) -> dict[str, Any]:
         "depth_encoding": state.encoding,
         "color_size": list(state.color_size) if state.color_size else None,
     }
+    if state.skipped:  # --bad-frames skip: which messages were left out, and why
+        late["skipped"] = [stamp for _, stamp, _ in state.skipped]
+        late["skipped_frames"] = len(state.skipped)
+        late["skipped_reasons"] = sorted({why for _, _, why in state.skipped})[:10]
+    if state.color_skipped:
+        late["color_skipped"] = state.color_skipped
     if state.encoding == "32FC1":
         late["depth_units_m"], late["depth_units_from"] = None, "metres"
     elif state.units_seen - {round(extra["depth_units_m"], 12)}:
@@ -110,6 +118,13 @@ def _late_extra(extra: dict[str, Any], state: FramePass) -> dict[str, Any]:
         late["depth_units_m"] = values[0] if len(values) == 1 else None
         late["depth_units_per_frame"] = values
     return late
+
+
+def _why_none(state: FramePass) -> str:
+    if not state.skipped:
+        return ""
+    i, _, why = state.skipped[0]
+    return f": all {len(state.skipped)} frame(s) bad (frame {i}: {why})"
 
 
 def _skipped(p: Path, existing: list[str]) -> IngestResult:
@@ -143,7 +158,7 @@ def ingest_recording(
         existing = store.find_source(source_hash.result())
         if existing and not opts.replace:
             return _skipped(p, existing)
-    with open_recording(p) as rec:
+    with open_recording(p, recover=opts.recover) as rec:
         if not rec.topics or all(t.count == 0 for t in rec.topics.values()):
             raise IngestError(f"{p}: recording is empty (no messages)")
         streams = find_streams(rec.topics, p, depth_topic=opts.depth_topic, color_topic=opts.color_topic)
@@ -160,7 +175,7 @@ def ingest_recording(
             source_hash = SourceHash(p)
         name = p.name if p.is_dir() else p.stem
         extra = _extra(p, rec, streams, static, opts, plan)
-        state = FramePass(store, p, rec, streams, opts)
+        state = FramePass(store, p, rec, streams, opts, static)
         n = 0
         with contextlib.ExitStack() as stack:
             writer: ShardWriter | None = None
@@ -177,15 +192,21 @@ def ingest_recording(
                         intrinsics=fit_intrinsics(intr, state.size, state.hw, opts.fit),
                         with_color=plan.paired > 0,
                         extra=extra,
-                        geometry={"source_size": list(state.size), "fit": opts.fit, "resample": "mindepth"},
+                        geometry={
+                            "source_size": list(state.size),
+                            "fit": opts.fit,
+                            "resample": "mindepth",
+                            "far": opts.far,
+                        },
                     )
                     stack.enter_context(writer)
-                writer.append(frame.depth_m, timestamp_ns=frame.stamp_ns, color=color)
+                depth_m = apply_far(frame.depth_m, store.meta.max_depth_m, opts.far)
+                writer.append(depth_m, timestamp_ns=frame.stamp_ns, color=color)
                 n += 1
                 if on_frame is not None:
                     on_frame(n)
             if writer is None:
-                raise IngestError(f"{p}: no frame could be read from {streams.depth.topic}")
+                raise IngestError(f"{p}: no frame could be read from {streams.depth.topic}{_why_none(state)}")
             sha = source_hash.result()
             existing = store.find_source(sha)
             if existing and not opts.replace:
@@ -194,45 +215,19 @@ def ingest_recording(
             writer.replace = opts.replace
             writer.set_source(Source(streams.kind, uri, sha), shard_id_for(streams.kind, name, sha))
             writer.set_extra(**_late_extra(extra, state))
-            shard_id = writer.commit()
+            writer.set_extra(**state.facts())
+            writer.set_attributes(**state.attributes())
+            target = shard_id_for(streams.kind, name, sha)
+            try:
+                shard_id = writer.commit()
+            except ShardExistsError:  # another process committed this recording first: it is in the store
+                msg = f"{p}: already in the store as {target} (committed by another process meanwhile; skipped)"
+                return IngestResult(p, target, 0, True, msg)
     for old in existing:
         if old != shard_id:
             store.remove_shard(old)
     colour = f", {plan.paired} with colour" if streams.color else ""
-    return IngestResult(p, shard_id, n, False, f"{p}: {n} frames{colour} -> {shard_id}", plan.paired)
-
-
-def ingest_many(
-    store: Store,
-    paths: Sequence[str | Path],
-    options: IngestOptions | None = None,
-    *,
-    say: Callable[[str], None] = print,
-) -> list[IngestResult]:
-    """Ingest several recordings (folders of .bag files expand), one progress bar each and a total."""
-    from depthkit.progress import make_progress
-
-    opts = options or IngestOptions()
-    opts.check()
-    recordings: list[Path] = []
-    for raw in paths:
-        p = Path(raw)
-        if not p.exists():
-            raise IngestError(f"{p}: no such file or folder")
-        recordings.extend(recording_paths(p))
-    results: list[IngestResult] = []
-    with make_progress() as progress:
-        bars = ProgressBars(progress)
-        try:
-            for p in recordings:
-                bars.begin(p.name)
-                result = ingest_recording(store, p, opts, on_frame=bars.advanced, on_plan=bars.planned)
-                if result.skipped:
-                    progress.update(bars.task, total=1, completed=1, rate="skipped")
-                results.append(result)
-                say(result.message)
-        except BaseException:
-            for task in list(progress.task_ids):  # the error's one line stands alone
-                progress.remove_task(task)
-            raise
-    return results
+    bad = f", {len(state.skipped)} bad frame(s) skipped" if state.skipped else ""
+    notes = " (" + "; ".join(state.notes()) + ")" if state.notes() else ""
+    message = f"{p}: {n} frames{colour}{bad} -> {shard_id}{notes}"
+    return IngestResult(p, shard_id, n, False, message, plan.paired, len(state.skipped))

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from depthkit.errors import InputError
 from depthkit.geometry import Fit, Intrinsics
+from depthkit.ingest.common import Far, check_far
 
-__all__ = ["DEFAULT_DEPTH_UNITS_M", "IngestOptions", "IngestResult", "parse_intrinsics"]
+__all__ = ["DEFAULT_DEPTH_UNITS_M", "BadFrames", "IngestOptions", "IngestResult", "parse_intrinsics"]
 
 DEFAULT_DEPTH_UNITS_M = 0.001
+BadFrames = Literal["skip", "fail"]
 
 
 @dataclass(frozen=True)
@@ -24,8 +27,15 @@ class IngestOptions:
     intrinsics: Intrinsics | None = None  # at the recording's resolution; overrides camera_info
     fit: Fit = "crop"
     replace: bool = False
+    bad_frames: BadFrames = "skip"  # a corrupt depth message: skipped and counted, or fatal
+    fail_fast: bool = False  # in a batch, stop at the first recording that fails
+    recover: bool = False  # read what a truncated recording holds (no index, summary or metadata)
+    align_color: bool | None = None  # register colour into the depth frame; None: where extrinsics exist
+    far: Far = "clip"  # depth beyond the store's max_depth_m: clipped to it (valid) or invalid
 
     def check(self) -> None:
+        if self.bad_frames not in ("skip", "fail"):
+            raise InputError(f"--bad-frames must be skip or fail, got {self.bad_frames!r}")
         if self.every < 1:
             raise InputError(f"--every must be >= 1, got {self.every}")
         if self.min_interval_s < 0:
@@ -36,6 +46,7 @@ class IngestOptions:
             raise InputError(f"--depth-units must be > 0, got {self.depth_units_m}")
         if self.fit not in ("crop", "stretch"):
             raise InputError(f"--fit must be crop or stretch, got {self.fit!r}")
+        check_far(self.far)
 
 
 @dataclass(frozen=True)
@@ -46,6 +57,12 @@ class IngestResult:
     skipped: bool
     message: str
     color_frames: int = 0
+    skipped_frames: int = 0  # bad frames left out (--bad-frames skip)
+    error: str | None = None  # why the recording failed (in a batch, which goes on)
+
+    @property
+    def failed(self) -> bool:
+        return self.error is not None
 
 
 def parse_intrinsics(text: str) -> Intrinsics:

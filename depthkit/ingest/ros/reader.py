@@ -7,7 +7,8 @@
   with their types registered in a ROS1 typestore.
 
 Whatever the underlying library raises on a truncated or corrupt file is reported as one
-`IngestError` naming the file.
+`IngestError` naming the file; for a container cut short (no index, summary or footer) the
+message names ``--recover``, which reads it record by record (`depthkit.ingest.ros.recover`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,14 @@ from rosbags.typesys.store import Typestore
 
 from depthkit.ingest.errors import IngestError
 
-__all__ = ["Recording", "TopicInfo", "open_recording", "recording_paths"]
+__all__ = [
+    "CorruptRecordingError",
+    "Recording",
+    "TopicInfo",
+    "open_recording",
+    "recording_paths",
+    "tolerant_deserialize",
+]
 
 Serialization = Literal["ros1", "cdr"]
 _STORAGE_SUFFIXES = (".db3", ".mcap")
@@ -71,12 +79,17 @@ def _storage_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
 
 
+class CorruptRecordingError(IngestError):
+    """The recording's container cannot be read as a whole (truncated, no index or summary)."""
+
+
 class Recording:
     """An open recording: its topics, its messages in time order, and a tolerant deserializer."""
 
     path: Path
     serialization: Serialization
     topics: dict[str, TopicInfo]
+    recovered: bool = False  # read without its index, summary or metadata.yaml
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
         raise NotImplementedError
@@ -97,10 +110,10 @@ class Recording:
 
     def _corrupt(self, exc: BaseException) -> IngestError:
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return IngestError(f"{self.path}: unreadable or corrupt recording ({detail})")
+        return CorruptRecordingError(f"{self.path}: unreadable or corrupt recording ({detail})")
 
 
-def _tolerant(store: Typestore, raw: bytes | memoryview, msgtype: str, serialization: Serialization) -> Any:
+def tolerant_deserialize(store: Typestore, raw: bytes | memoryview, msgtype: str, serialization: Serialization) -> Any:
     """Deserialize, ignoring bytes a writer appended after the defined fields."""
     if serialization == "ros1":
         msgdef = store.get_msgdef(msgtype)
@@ -112,6 +125,8 @@ def _tolerant(store: Typestore, raw: bytes | memoryview, msgtype: str, serializa
 class _RosbagsRecording(Recording):
     def __init__(self, path: Path, parts: list[Path]) -> None:
         self.path = path
+        ros2_storage = path.is_dir() or path.suffix == ".db3"
+        self.recovered = ros2_storage and not ((path if path.is_dir() else path.parent) / "metadata.yaml").exists()
         self._readers: list[AnyReader] = []
         try:
             for part in parts:
@@ -145,7 +160,7 @@ class _RosbagsRecording(Recording):
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
         try:
-            return _tolerant(self._readers[0].typestore, raw, msgtype, self.serialization)
+            return tolerant_deserialize(self._readers[0].typestore, raw, msgtype, self.serialization)
         except Exception as exc:
             raise IngestError(f"{self.path}: cannot deserialize a {msgtype} message ({exc})") from None
 
@@ -194,7 +209,7 @@ class _McapRos1Recording(Recording):
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
         try:
-            return _tolerant(self._store, raw, msgtype, "ros1")
+            return tolerant_deserialize(self._store, raw, msgtype, "ros1")
         except Exception as exc:
             raise IngestError(f"{self.path}: cannot deserialize a {msgtype} message ({exc})") from None
 
@@ -202,11 +217,39 @@ class _McapRos1Recording(Recording):
         self._file.close()
 
 
-def open_recording(path: str | Path) -> Recording:
-    """Open a ROS1 bag, ROS2 bag (folder or storage file) or ROS1/ROS2-profile MCAP file."""
+def open_recording(path: str | Path, *, recover: bool = False) -> Recording:
+    """Open a ROS1 bag, ROS2 bag (folder or storage file) or ROS1/ROS2-profile MCAP file.
+
+    A container that cannot be read whole (no index, summary or footer) is read record by
+    record with `recover` (`depthkit.ingest.ros.recover`); without it the error names the flag.
+    """
     p = Path(path)
     if not p.exists():
         raise IngestError(f"{p}: no such file or folder")
+    try:
+        return _open(p)
+    except CorruptRecordingError as exc:
+        parts = _recoverable(p)
+        if not parts:
+            raise
+        if not recover:
+            raise CorruptRecordingError(f"{exc}; if it was cut short, --recover reads what it holds") from None
+    from depthkit.ingest.ros.recover import McapRecovered, Ros1Recovered
+
+    if parts[0].suffix == ".bag":
+        return Ros1Recovered(p)
+    return McapRecovered(p, parts)
+
+
+def _recoverable(p: Path) -> list[Path]:
+    """The files `--recover` would walk: a .bag, a .mcap, or a folder's .mcap storage files."""
+    if p.is_file():
+        return [p] if p.suffix in (".bag", ".mcap") else []
+    parts = _storage_files(p)
+    return parts if parts and all(x.suffix == ".mcap" for x in parts) else []
+
+
+def _open(p: Path) -> Recording:
     if p.is_dir():
         if (p / "metadata.yaml").exists():
             return _RosbagsRecording(p, [p])
@@ -234,4 +277,4 @@ def _safe_profile(where: Path, path: Path) -> str:
         return _mcap_profile(path)
     except Exception as exc:  # any mcap/struct error: the file is not a readable MCAP
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise IngestError(f"{where}: unreadable or corrupt recording ({detail})") from None
+        raise CorruptRecordingError(f"{where}: unreadable or corrupt recording ({detail})") from None

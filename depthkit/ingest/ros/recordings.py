@@ -2,7 +2,9 @@
 
 `write_recording` writes known depth (and optionally colour) frames as a librealsense
 recorder bag or a realsense-ros driver bag, into a ROS1 ``.bag``, a ROS2 folder (sqlite3
-or mcap storage) or a ROS1-profile ``.mcap`` file, with raw or compressedDepth transport.
+or mcap storage) or a ROS1-profile ``.mcap`` file, with raw or compressedDepth transport or
+as organised point clouds; with colour calibration, the depth-to-colour extrinsics are
+written as the recorder writes them (``.../tf/0``) or as the driver does (``/tf_static``).
 """
 
 from __future__ import annotations
@@ -21,15 +23,19 @@ __all__ = ["Layout", "Storage", "Transport", "write_demo_recording", "write_reco
 
 Layout = Literal["realsense", "driver"]
 Storage = Literal["ros1", "sqlite3", "mcap", "mcap-ros1"]
-Transport = Literal["raw", "png", "rvl"]
+Transport = Literal["raw", "png", "rvl", "points"]
+Compression = Literal["none", "bz2", "lz4"]
 _IMAGE, _COMPRESSED = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"
+_CLOUD, _TRANSFORM, _TF = "sensor_msgs/msg/PointCloud2", "geometry_msgs/msg/Transform", "tf2_msgs/msg/TFMessage"
+# camera_link <- camera_*_frame (x forward) <- camera_*_optical_frame (z forward), as realsense-ros has them
+_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 _INFO, _F32, _STREAM = "sensor_msgs/msg/CameraInfo", "std_msgs/msg/Float32", "realsense_msgs/msg/StreamInfo"
 
 
 class _Sink:
     """One writer interface over rosbags' ROS1/ROS2 writers and the mcap library's writer."""
 
-    def __init__(self, path: Path, storage: Storage) -> None:
+    def __init__(self, path: Path, storage: Storage, compression: Compression = "none", chunk_bytes: int = 0) -> None:
         self.storage = storage
         self.version: enc.RosVersion = 2 if storage in ("sqlite3", "mcap") else 1
         self.ts = enc.typestore_for(self.version)
@@ -38,6 +44,10 @@ class _Sink:
             from rosbags.rosbag1 import Writer as Writer1
 
             self.w: Any = Writer1(path)
+            if compression != "none":
+                self.w.set_compression(Writer1.CompressionFormat[compression.upper()])
+            if chunk_bytes:
+                self.w.chunk_threshold = chunk_bytes
             self.w.open()
         elif storage in ("sqlite3", "mcap"):
             from rosbags.rosbag2 import StoragePlugin
@@ -50,7 +60,7 @@ class _Sink:
             from mcap.writer import Writer as McapWriter
 
             self._file = open(path, "wb")  # noqa: SIM115 (closed in close())
-            self.w = McapWriter(self._file)
+            self.w = McapWriter(self._file, chunk_size=chunk_bytes or 1 << 20)
             self.w.start(profile="ros1", library="depthkit")
             self.schemas: dict[str, int] = {}
 
@@ -97,14 +107,50 @@ def _topics(layout: Layout, version: int, transport: Transport) -> dict[str, str
             "stream": f"{depth}/info",
             "units": f"{sensor}/option/Depth Units/value" if version == 1 else f"{sensor}/option/Depth_Units/value",
             "color": "/device_0/sensor_1/Color_0/image/data",
+            "color_info": "/device_0/sensor_1/Color_0/info/camera_info"
+            if version == 1
+            else "/device_0/sensor_1/Color_0/camera_info",
+            "depth_tf": f"{depth}/tf/0",
+            "color_tf": "/device_0/sensor_1/Color_0/tf/0",
         }
     prefix = "/camera" if version == 1 else "/camera/camera"
     depth = f"{prefix}/depth/image_rect_raw"
+    if transport == "points":
+        depth = f"{prefix}/depth/points"
     return {
-        "depth": depth if transport == "raw" else f"{depth}/compressedDepth",
+        "depth": depth if transport in ("raw", "points") else f"{depth}/compressedDepth",
         "info": f"{prefix}/depth/camera_info",
         "color": f"{prefix}/color/image_raw",
+        "color_info": f"{prefix}/color/camera_info",
     }
+
+
+def _write_extrinsics(
+    sink: _Sink, layout: Layout, topics: dict[str, str], t_ns: int, depth_to_color: tuple[np.ndarray, np.ndarray]
+) -> None:
+    """The recorder's per-stream transforms from the depth stream, or the driver's /tf_static tree."""
+    rot, trans = (np.asarray(a, dtype=np.float64) for a in depth_to_color)
+    ts = sink.ts
+    if layout == "realsense":
+        ident = enc.transform_msg(ts, np.eye(3), np.zeros(3))
+        sink.write(topics["depth_tf"], _TRANSFORM, t_ns, sink.serialize(ident, _TRANSFORM))
+        color_tf = enc.transform_msg(ts, rot, trans)
+        sink.write(topics["color_tf"], _TRANSFORM, t_ns, sink.serialize(color_tf, _TRANSFORM))
+        return
+    # depth_to_color = O^-1 C^-1 O, with O the optical rotation and C the colour frame's pose in camera_link
+    e = np.eye(4)
+    e[:3, :3], e[:3, 3] = rot, trans
+    o = np.eye(4)
+    o[:3, :3] = _OPTICAL
+    c = np.linalg.inv(o @ e @ np.linalg.inv(o))
+    edges = [
+        ("camera_link", "camera_depth_frame", np.eye(3), np.zeros(3)),
+        ("camera_depth_frame", "camera_depth_optical_frame", _OPTICAL, np.zeros(3)),
+        ("camera_link", "camera_color_frame", c[:3, :3], c[:3, 3]),
+        ("camera_color_frame", "camera_color_optical_frame", _OPTICAL, np.zeros(3)),
+    ]
+    msg = enc.tf_message(ts, sink.version, t_ns, edges)
+    sink.write("/tf_static", _TF, t_ns, sink.serialize(msg, _TF))
 
 
 def write_recording(
@@ -125,16 +171,28 @@ def write_recording(
     color_encoding: Literal["rgb8", "bgr8"] = "rgb8",
     trailing_depth_units: Sequence[float] | None = None,
     start_ns: int = 1_700_000_000_000_000_000,
+    color_intrinsics: tuple[float, float, float, float] | None = None,
+    depth_to_color: tuple[np.ndarray, np.ndarray] | None = None,
+    depth_topic: str | None = None,
+    compression: Compression = "none",
+    chunk_bytes: int = 0,
 ) -> Path:
     """Write `depth` frames (uint16 sensor units, or float32 metres for 32FC1) as a recording.
 
     `trailing_depth_units` appends one float32 per depth message after ``data`` (librealsense
     >= 2.49 layout). Colour frames (RGB uint8) get stamps ``color_offset_ns`` after depth's.
+    `color_intrinsics` adds the colour camera_info, `depth_to_color` (rotation, translation:
+    ``p_color = R p_depth + t``) the extrinsics. ``transport="points"`` writes organised
+    PointCloud2 clouds of float32 metres (`depth` / units) instead of depth images.
+    `compression` and `chunk_bytes` set ROS1 chunking (`chunk_bytes` also MCAP's chunk size).
     Returns the path to hand to the ingester (the ROS2 folder for sqlite3/mcap storage).
     """
     out = Path(path)
-    sink = _Sink(out, storage)
+    sink = _Sink(out, storage, compression, chunk_bytes)
     topics = _topics(layout, sink.version, transport)
+    if depth_topic:
+        topics["depth"] = depth_topic
+        topics["info"] = f"{depth_topic.rsplit('/', 1)[0]}/camera_info"
     ts, v = sink.ts, sink.version
     h, w = depth[0].shape
     k = intrinsics or (w * 0.6, w * 0.6, (w - 1) / 2, (h - 1) / 2)
@@ -144,13 +202,23 @@ def write_recording(
             stream = enc.stream_info_msg(ts, int(fps), "mono16")
             sink.write(topics["stream"], _STREAM, start_ns, sink.serialize(stream, _STREAM))
             sink.write(topics["units"], _F32, start_ns, sink.serialize(enc.float32_msg(ts, depth_units_m), _F32))
+        model = "Brown Conrady" if layout == "realsense" else "plumb_bob"
         if camera_info:
-            model = "Brown Conrady" if layout == "realsense" else "plumb_bob"
-            info = enc.camera_info_msg(ts, v, start_ns, w, h, k, model)
+            info = enc.camera_info_msg(ts, v, start_ns, w, h, k, model, "camera_depth_optical_frame")
             sink.write(topics["info"], _INFO, start_ns, sink.serialize(info, _INFO))
+        if color is not None and color_intrinsics is not None:
+            ch, cw = color[0].shape[:2]
+            cinfo = enc.camera_info_msg(ts, v, start_ns, cw, ch, color_intrinsics, model, "camera_color_optical_frame")
+            sink.write(topics["color_info"], _INFO, start_ns, sink.serialize(cinfo, _INFO))
+        if depth_to_color is not None:
+            _write_extrinsics(sink, layout, topics, start_ns, depth_to_color)
         for i, frame in enumerate(depth):
             t = start_ns + (i + 1) * period
-            if transport == "raw":
+            if transport == "points":
+                metres = frame if frame.dtype == np.float32 else frame.astype(np.float32) * np.float32(depth_units_m)
+                cloud = enc.pointcloud_msg(ts, v, t, metres, k)
+                sink.write(topics["depth"], _CLOUD, t, sink.serialize(cloud, _CLOUD))
+            elif transport == "raw":
                 default = "mono16" if layout == "realsense" else "16UC1"
                 px_encoding = encoding or ("32FC1" if frame.dtype == np.float32 else default)
                 data = sink.serialize(enc.image_msg(ts, v, t, frame, px_encoding), _IMAGE)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from depthkit.ingest.errors import IngestError
+from depthkit.ingest.ros.pointcloud import POINTCLOUD2
 from depthkit.ingest.ros.reader import TopicInfo
 
 __all__ = ["CAMERA_INFO", "COMPRESSED", "IMAGE", "Streams", "find_streams"]
@@ -54,8 +55,8 @@ def _pick(candidates: list[TopicInfo], path: Path, what: str, flag: str) -> Topi
     if not chosen:
         return None
     if len(chosen) > 1:
-        names = ", ".join(sorted(c.topic for c in chosen))
-        raise IngestError(f"{path}: several {what} streams ({names}); pick one with {flag}")
+        names = ", ".join(f"{c.topic} ({c.count} messages)" for c in sorted(chosen, key=lambda c: c.topic))
+        raise IngestError(f"{path}: several {what} streams ({names}); pick one with {flag} TOPIC")
     return chosen[0]
 
 
@@ -64,7 +65,7 @@ def _named(topics: dict[str, TopicInfo], topic: str, path: Path, what: str, flag
     if info is None:
         images = ", ".join(sorted(t for t, i in topics.items() if i.msgtype in (IMAGE, COMPRESSED))) or "none"
         raise IngestError(f"{path}: no topic {topic!r} for {flag} (image topics: {images})")
-    if info.msgtype not in (IMAGE, COMPRESSED):
+    if info.msgtype not in (IMAGE, COMPRESSED) and not (what == "depth" and info.msgtype == POINTCLOUD2):
         raise IngestError(f"{path}: {what} topic {topic!r} is {info.msgtype}, not an image")
     return info
 
@@ -97,7 +98,15 @@ def find_streams(
     if depth_topic:
         depth: TopicInfo | None = _named(topics, depth_topic, path, "depth", "--depth-topic")
     else:
-        depth = _pick([t for t in images if _is_depth(t)], path, "depth", "--depth-topic")
+        candidates = [t for t in images if _is_depth(t)]
+        # `ros2 bag record -a` lists transports nobody published (colour/infra compressedDepth)
+        depth = _pick([t for t in candidates if t.count > 0], path, "depth", "--depth-topic")
+        if depth is None and candidates:
+            names = ", ".join(sorted(t.topic for t in candidates))
+            raise IngestError(f"{path}: depth topics hold no messages ({names}); name another with --depth-topic")
+    if depth is None:  # no depth image: an organised point cloud (Kinect, ZED, stereo drivers)
+        clouds = [t for t in topics.values() if t.msgtype == POINTCLOUD2 and t.count > 0]
+        depth = _pick(clouds, path, "point cloud", "--depth-topic")
     if depth is None:
         listed = ", ".join(sorted(t.topic for t in images)) or "none"
         raise IngestError(f"{path}: no depth stream found (image topics: {listed}); name one with --depth-topic")

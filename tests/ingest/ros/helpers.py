@@ -48,11 +48,12 @@ def colours(n: int) -> list[np.ndarray]:
     return out
 
 
-def expected_depth(frame_m: np.ndarray, max_depth: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
-    """(depth in m, valid) the store must hold for a source frame in metres."""
+def expected_depth(frame_m: np.ndarray, max_depth: float = 10.0, far: str = "clip") -> tuple[np.ndarray, np.ndarray]:
+    """(depth in m, valid) the store must hold for a source frame in metres: beyond `max_depth`
+    clipped to it and valid (``far="clip"``, the default) or invalid."""
     fitted = fit_frame(frame_m, Intrinsics(*K), STORE_HW).depth_m
-    valid = (fitted > 0) & (fitted <= max_depth)
-    return np.where(valid, fitted, 0.0), valid
+    valid = (fitted > 0) & ((fitted <= max_depth) | (far == "clip"))
+    return np.where(valid, np.minimum(fitted, max_depth), 0.0), valid
 
 
 def expected_intrinsics() -> Intrinsics:

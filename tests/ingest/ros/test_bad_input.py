@@ -117,7 +117,7 @@ CASES: list[tuple[Callable[[Path], Path], str]] = [
     (corrupt_db3, "unreadable or corrupt"),
     (no_depth, "no depth stream found"),
     (unknown_encoding, "unsupported depth encoding 'yuv422'"),
-    (size_change, "size changes mid-recording"),
+    (size_change, "size changes mid-recording"),  # under --bad-frames fail (skip leaves the frame out)
     (no_camera_info, "give --intrinsics"),
     (empty, "recording is empty"),
     (empty_depth_topic, "recording is empty"),
@@ -139,12 +139,14 @@ def test_bad_input_one_line_store_unchanged(
     bad = make(tmp_path)
     before = tree_digest(populated)
     store = open_store(populated, "a")
+    fail = make is size_change
     with pytest.raises(IngestError) as info:
-        ingest_recording(store, bad)
+        ingest_recording(store, bad, IngestOptions(bad_frames="fail" if fail else "skip"))
     text = str(info.value)
     assert text.startswith(str(bad)) and message in text and "\n" not in text
     assert tree_digest(populated) == before
-    r = runner.invoke(app, ["ingest", "realsense", str(populated), str(bad)])
+    flags = ["--bad-frames", "fail"] if fail else []
+    r = runner.invoke(app, ["ingest", "realsense", str(populated), str(bad), *flags])
     assert r.exit_code == 2, r.output
     lines = [line for line in r.output.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and str(bad) in lines[0], r.output
@@ -171,6 +173,8 @@ def test_options_are_checked(tmp_path: Path) -> None:
             ingest_recording(store, bag, opts)
     r = runner.invoke(app, ["ingest", "realsense", str(tmp_path / "s.zarr"), str(bag), "--intrinsics", "1,2,3"])
     assert r.exit_code == 2 and "--intrinsics" in r.output
+    r = runner.invoke(app, ["ingest", "realsense", str(tmp_path / "s.zarr"), str(bag), "--bad-frames", "maybe"])
+    assert r.exit_code == 2 and "--bad-frames must be skip or fail, got 'maybe'" in r.output
 
 
 def test_cli_ingests_and_a_failed_run_creates_no_store(tmp_path: Path) -> None:

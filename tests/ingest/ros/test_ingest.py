@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from depthkit.geometry import Intrinsics
+from depthkit.geometry import Intrinsics, fit_frame
 from depthkit.ingest.ros import IngestOptions, ingest_many, ingest_recording, write_demo_recording, write_recording
 from depthkit.store import Store
 from tests.conftest import FIXTURES, tree_digest
@@ -25,6 +25,7 @@ from tests.ingest.ros.helpers import (
 )
 
 REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
+needs_real_bag = pytest.mark.skipif(not REAL_BAG.exists(), reason=f"real sample recording {REAL_BAG} is absent")
 
 
 def _check_depth(store: Store, shard_id: str, source_m: list[np.ndarray]) -> None:
@@ -215,6 +216,7 @@ def test_intrinsics_flag_overrides_and_stretch(tmp_path: Path) -> None:
     assert intr.fx == pytest.approx(40.0 * 48 / 64) and intr.fy == pytest.approx(41.0 * 27 / 48)
 
 
+@needs_real_bag
 def test_real_realsense_recording(tmp_path: Path) -> None:
     store = small_store(tmp_path / "s.zarr")
     result = ingest_recording(store, REAL_BAG)
@@ -234,6 +236,7 @@ def test_real_realsense_recording(tmp_path: Path) -> None:
     assert list(got["timestamp_ns"]) == [360_815_089_000, 360_981_765_000]
 
 
+@needs_real_bag
 def test_ingest_many_and_folder_of_bags(tmp_path: Path) -> None:
     folder = tmp_path / "bags"
     folder.mkdir()
@@ -242,7 +245,10 @@ def test_ingest_many_and_folder_of_bags(tmp_path: Path) -> None:
     store = small_store(tmp_path / "s.zarr")
     lines: list[str] = []
     results = ingest_many(store, [folder, REAL_BAG], say=lines.append)
-    assert [r.n_frames for r in results] == [2, 3, 2] and len(lines) == 3
+    assert [r.n_frames for r in results] == [2, 3, 2] and len(lines) == 4
+    table = lines[-1].splitlines()
+    assert table[0].split() == ["recording", "frames", "shard", "/", "reason"] and len(table) == 4
+    assert table[3].startswith(str(REAL_BAG)) and table[3].split()[1:] == ["2", results[2].shard_id]
     results = ingest_many(store, [folder], say=lines.append)
     assert all(r.skipped for r in results)
 
@@ -264,3 +270,34 @@ def test_a_copy_under_another_name_is_skipped(tmp_path: Path) -> None:
     before = tree_digest(tmp_path / "s.zarr")
     assert ingest_recording(store, tmp_path / "copy.bag").skipped
     assert tree_digest(tmp_path / "s.zarr") == before
+
+
+@pytest.mark.parametrize("far", ["clip", "invalid"])
+def test_far_depth_clipped_or_invalid_zeros_stay_invalid(tmp_path: Path, far: str) -> None:
+    frames = depth_metres(2)  # a patch at 12 m, beyond the store's 10 m, and holes (0)
+    raw = as_units(frames, 0.001)
+    rec = write_recording(tmp_path / "far.bag", raw, intrinsics=K)
+    store = small_store(tmp_path / "s.zarr")
+    result = ingest_recording(store, rec, IngestOptions(far=far))  # type: ignore[arg-type]
+    shard = store.shard(result.shard_id)
+    assert shard.attrs["geometry"]["far"] == far
+    got = shard.read(["depth", "valid"])
+    for i, frame in enumerate(frames):
+        want, valid = expected_depth(frame, far=far)
+        np.testing.assert_array_equal(got["valid"][i], valid)
+        np.testing.assert_allclose(got["depth"][i] / 1000.0, want, atol=0.0006)
+    beyond = fit_frame(frames[0], Intrinsics(*K), got["depth"].shape[1:]).depth_m > 10.0
+    holes = fit_frame(frames[0], Intrinsics(*K), got["depth"].shape[1:]).depth_m == 0
+    assert beyond.any() and holes.any()
+    assert not got["valid"][0][holes].any()  # sensor zeros are never made valid
+    if far == "clip":
+        assert got["valid"][0][beyond].all() and (got["depth"][0][beyond] == 10_000).all()
+    else:
+        assert not got["valid"][0][beyond].any()
+
+
+def test_far_option_rejects_other_values(tmp_path: Path) -> None:
+    from depthkit.errors import InputError
+
+    with pytest.raises(InputError, match="--far must be clip or invalid, got 'drop'"):
+        IngestOptions(far="drop").check()  # type: ignore[arg-type]

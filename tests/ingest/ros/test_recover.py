@@ -1,0 +1,165 @@
+"""``--recover``: recordings cut short by a power loss, read as far as they go."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from depthkit.errors import DepthkitError
+from depthkit.ingest.ros import IngestOptions, ingest_recording, write_recording
+from depthkit.store import Store
+from tests.conftest import FIXTURES, tree_digest
+from tests.ingest.ros.helpers import PERIOD, START, K, as_units, depth_metres, expected_depth, small_store
+
+REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
+N = 24
+
+
+def _unindex(bag: Path, keep: float) -> None:
+    """What `rosbag record` leaves on a power loss: index_pos still 0, the file cut at `keep` of its length."""
+    data = bytearray(bag.read_bytes())
+    at = data.index(b"index_pos=", 0, 4096) + len(b"index_pos=")
+    data[at : at + 8] = bytes(8)
+    bag.write_bytes(bytes(data[: int(len(data) * keep)]))
+
+
+def _cut(path: Path, keep: float) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+def _check_prefix(store: Store, shard_id: str, source_m: list[np.ndarray], least: int) -> int:
+    """The shard holds source frames 0..n-1 exactly, with n between `least` and all of them."""
+    shard = store.shard(shard_id)
+    got = shard.read(["depth", "valid", "timestamp_ns"])
+    n = shard.n_frames
+    assert least <= n < len(source_m)
+    np.testing.assert_array_equal(got["timestamp_ns"], START + (np.arange(n) + 1) * PERIOD)
+    for i in range(n):
+        want, valid = expected_depth(source_m[i])
+        np.testing.assert_array_equal(got["valid"][i], valid)
+        np.testing.assert_allclose(got["depth"][i] / 1000.0, want, atol=0.0006)
+    assert shard.extra["recovered"] is True and shard.extra["frames_recovered"] == n
+    return n
+
+
+@pytest.mark.parametrize("compression", ["none", "bz2", "lz4"])
+def test_ros1_bag_without_index(tmp_path: Path, compression: str) -> None:
+    raw = as_units(depth_metres(N), 0.001)
+    bag = write_recording(tmp_path / "cut.bag", raw, intrinsics=K, compression=compression, chunk_bytes=20_000)  # type: ignore[arg-type]
+    _unindex(bag, 0.7)
+    store = small_store(tmp_path / "s.zarr")
+    before = tree_digest(store.local_path)
+    with pytest.raises(DepthkitError, match=r"cut\.bag: .*not indexed.*--recover"):
+        ingest_recording(store, bag)
+    assert tree_digest(store.local_path) == before
+    result = ingest_recording(store, bag, IngestOptions(recover=True))
+    n = _check_prefix(store, result.shard_id, [r * np.float32(0.001) for r in raw], least=N // 2)
+    assert f"recovered: {n} depth messages read" in result.message
+
+
+@pytest.mark.parametrize("compression", ["none", "lz4"])  # bz2 streams whole 900 kB blocks: none to cut into
+def test_ros1_bag_cut_inside_a_chunk_keeps_its_complete_messages(tmp_path: Path, compression: str) -> None:
+    raw = as_units(depth_metres(N), 0.001)
+    bag = write_recording(tmp_path / "one.bag", raw, intrinsics=K, compression=compression, chunk_bytes=1 << 30)  # type: ignore[arg-type]
+    _unindex(bag, 0.5)  # one chunk for everything: only its streamed-out head is left
+    store = small_store(tmp_path / "s.zarr")
+    result = ingest_recording(store, bag, IngestOptions(recover=True))
+    _check_prefix(store, result.shard_id, [r * np.float32(0.001) for r in raw], least=N // 4)
+
+
+@pytest.mark.parametrize("storage", ["mcap-ros1", "mcap"])
+def test_mcap_without_summary(tmp_path: Path, storage: str) -> None:
+    if storage == "mcap":  # rosbags' ROS2 writer chunks at 1 MiB: frames large enough for several chunks
+        rng = np.random.default_rng(3)
+        metres = [np.round(rng.uniform(0.5, 8.0, (240, 320)), 3).astype(np.float32) for _ in range(N)]
+        kw: dict[str, Any] = {"storage": "mcap", "intrinsics": (200.0, 200.0, 159.5, 119.5)}
+    else:
+        metres = [r * np.float32(0.001) for r in as_units(depth_metres(N), 0.001)]
+        kw = {"storage": "mcap-ros1", "intrinsics": K, "chunk_bytes": 20_000}
+    name = "cut.mcap" if storage == "mcap-ros1" else "cut"
+    rec = write_recording(tmp_path / name, [np.round(m * 1000).astype(np.uint16) for m in metres], **kw)
+    target = rec if rec.is_file() else next(rec.glob("*.mcap"))
+    if rec.is_dir():
+        (rec / "metadata.yaml").unlink()  # ros2 bag record writes it on close
+    _cut(target, 0.8)
+    store = create_small(tmp_path, (27, 48) if storage == "mcap-ros1" else (120, 160))
+    with pytest.raises(DepthkitError, match="--recover"):
+        ingest_recording(store, rec)
+    result = ingest_recording(store, rec, IngestOptions(recover=True))
+    shard = store.shard(result.shard_id)
+    assert 0 < shard.n_frames < N and shard.extra["recovered"] is True
+    np.testing.assert_array_equal(
+        shard.read(["timestamp_ns"])["timestamp_ns"], START + (np.arange(shard.n_frames) + 1) * PERIOD
+    )
+    if storage == "mcap-ros1":
+        _check_prefix(store, result.shard_id, metres, least=N // 2)
+
+
+def create_small(tmp: Path, hw: tuple[int, int]) -> Store:
+    from depthkit.store import create_store
+
+    return create_store(tmp / "s.zarr", height=hw[0], width=hw[1], max_depth_m=10.0)
+
+
+def test_ros2_folder_without_metadata_is_read_from_its_db(tmp_path: Path) -> None:
+    raw = as_units(depth_metres(3), 0.001)
+    rec = write_recording(tmp_path / "bag", raw, storage="sqlite3", intrinsics=K)
+    (rec / "metadata.yaml").unlink()
+    store = small_store(tmp_path / "s.zarr")
+    result = ingest_recording(store, rec)
+    assert store.shard(result.shard_id).extra["recovered"] is True
+
+
+def test_recover_on_an_intact_bag_changes_nothing(tmp_path: Path) -> None:
+    raw = as_units(depth_metres(3), 0.001)
+    bag = write_recording(tmp_path / "whole.bag", raw, intrinsics=K)
+    store = small_store(tmp_path / "s.zarr")
+    result = ingest_recording(store, bag, IngestOptions(recover=True))
+    assert result.n_frames == 3 and "recovered" not in store.shard(result.shard_id).extra
+
+
+def test_garbage_is_not_recovered(tmp_path: Path) -> None:
+    bad = tmp_path / "noise.bag"
+    bad.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 8)
+    store = small_store(tmp_path / "s.zarr")
+    with pytest.raises(DepthkitError, match=r"noise\.bag: no complete connection record .*nothing to recover"):
+        ingest_recording(store, bad, IngestOptions(recover=True))
+    assert not list(store.shard_ids())
+
+
+@pytest.mark.skipif(not REAL_BAG.exists(), reason=f"real sample recording {REAL_BAG} is absent")
+def test_real_recorder_bag_without_its_index(tmp_path: Path) -> None:
+    bag = tmp_path / "real_cut.bag"
+    bag.write_bytes(REAL_BAG.read_bytes())
+    data = bag.read_bytes()
+    index_at = data.rindex(b"op=\x07")  # the index section starts with the connection records
+    bag.write_bytes(data[:index_at])
+    _unindex(bag, 1.0)
+    store = small_store(tmp_path / "s.zarr")
+    whole = ingest_recording(small_store(tmp_path / "whole.zarr"), REAL_BAG)
+    result = ingest_recording(store, bag, IngestOptions(recover=True))
+    assert result.n_frames == whole.n_frames == 2
+
+
+def test_cli_names_the_flag_then_recovers(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    raw = as_units(depth_metres(N), 0.001)
+    bag = write_recording(tmp_path / "cut.bag", raw, intrinsics=K, chunk_bytes=20_000)
+    _unindex(bag, 0.7)
+    store = tmp_path / "s.zarr"
+    small_store(store)
+    before = tree_digest(store)
+    runner = CliRunner()
+    failed = runner.invoke(app, ["ingest", "realsense", str(store), str(bag)])
+    assert failed.exit_code == 2 and "--recover" in failed.output and "Traceback" not in failed.output
+    assert tree_digest(store) == before
+    done = runner.invoke(app, ["ingest", "realsense", str(store), str(bag), "--recover"])
+    assert done.exit_code == 0, done.output
+    assert "recovered:" in done.output

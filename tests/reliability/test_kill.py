@@ -1,0 +1,192 @@
+"""kill -9 at random points of the commands that write: the store afterwards holds, for every
+shard, what it held before or what an uninterrupted run writes, nothing in between, and the
+same command run again finishes the job.
+
+The command runs in a child process started by a forkserver (a fork of a process that ran
+torch can hang), in its own process group, and the whole group is killed, as the OOM killer
+or a pulled plug would. A few trials run by default; ``-m slow`` runs 20 per command.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from depthkit.geometry import Intrinsics
+from depthkit.ingest.ros import write_recording
+from depthkit.label.coco import export_coco
+from depthkit.store import ShardWriter, Source, create_store, open_store
+from depthkit.store import format as fmt
+from tests.data.conftest import add_sequence
+from tests.ingest.ros.helpers import K, as_units, depth_metres, small_store
+from tests.reliability.helpers import run_killed, sevae_checkpoint, shard_digests
+
+ROOTS = (fmt.SHARDS, fmt.EPISODES, fmt.DATAPOINTS)
+
+
+def state(store: Path) -> dict[str, dict[str, str]]:
+    return {root: shard_digests(store, root) for root in ROOTS}
+
+
+@dataclass
+class Op:
+    """A command that writes, on a template store it is run against (copied per trial)."""
+
+    build: Callable[[Path], tuple[Path, list[str]]]  # folder -> (store, arguments)
+
+
+def _ingest(tmp: Path) -> tuple[Path, list[str]]:
+    store = tmp / "s.zarr"
+    small_store(store)
+    bags = [
+        write_recording(tmp / f"r{i}.bag", as_units(depth_metres(60, seed=i), 0.001), intrinsics=K) for i in range(3)
+    ]
+    return store, ["ingest", "realsense", str(store), *map(str, bags)]
+
+
+def _label_import(tmp: Path) -> tuple[Path, list[str]]:
+    store = tmp / "s.zarr"
+    st = create_store(store, height=135, width=240)
+    for i in range(3):
+        add_sequence(st, f"seq{i}", 12, seed=i)
+    path = export_coco(open_store(store), tmp / "coco")
+    doc = json.loads(path.read_text())
+    for ann in doc["annotations"]:  # every mask one pixel shifted: new labels for every frame
+        ann["segmentation"] = [[float(40 + ann["id"] % 7), 10.0, 60.0, 10.0, 60.0, 90.0, 40.0, 90.0]]
+    path.write_text(json.dumps(doc))
+    return store, ["label", "import", str(store), str(path)]
+
+
+def _encode(tmp: Path) -> tuple[Path, list[str]]:
+    store = tmp / "s.zarr"
+    st = create_store(store, height=135, width=240)
+    for i in range(3):
+        add_sequence(st, f"seq{i}", 8, seed=i)
+    ckpt = sevae_checkpoint(tmp / "se.pt")
+    return store, ["encode", str(store), "--checkpoint", str(ckpt), "--batch", "8"]
+
+
+def _episodes_build(tmp: Path) -> tuple[Path, list[str]]:
+    """Episode shards as `episodes collect` writes them (flown here without rendering: fast)."""
+    store = tmp / "e.zarr"
+    st = create_store(store, height=54, width=96)
+    rng = np.random.default_rng(0)
+    collect = {"collect": {"timing": {"horizon": 15, "v_max": 2.0}}}
+    for w in range(2):
+        with ShardWriter(
+            st,
+            f"world{w}",
+            source=Source("sim", f"test://episodes/{w}", f"{w:064x}"),
+            sequence=f"world{w}",
+            intrinsics=Intrinsics(40.0, 40.0, 48.0, 27.0),
+            root=fmt.EPISODES,
+            extra={"config": collect},
+        ) as writer:
+            for e in range(3):
+                n = 40 + 5 * e
+                for k in range(n):
+                    writer.append(
+                        rng.uniform(0.5, 9.0, (54, 96)).astype(np.float32),
+                        timestamp_ns=k,
+                        step={
+                            "state": rng.normal(size=6).astype(np.float32),
+                            "action": rng.normal(size=4).astype(np.float32),
+                            "reference": rng.normal(size=4).astype(np.float32),
+                            "collided": np.bool_(k == n - 1 and e != 1),
+                            "episode": np.int32(e),
+                            "step": np.int32(k),
+                            "position": rng.normal(size=3).astype(np.float32),
+                            "yaw": np.float32(rng.uniform(-3, 3)),
+                        },
+                    )
+            writer.commit()
+    return store, ["episodes", "build", str(store), "--flip", "--balance", "0.3"]
+
+
+OPS = {
+    "ingest": Op(_ingest),
+    "label import": Op(_label_import),
+    "encode": Op(_encode),
+    "episodes build": Op(_episodes_build),
+}
+
+
+@dataclass
+class Prepared:
+    store: Path
+    args: list[str]
+    before: dict[str, dict[str, str]]
+    after: dict[str, dict[str, str]]
+    seconds: float
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Prepared]:
+    """Per command: its template store, the state before and after an uninterrupted run, how long it took."""
+    cache: dict[str, Prepared] = {}
+
+    def get(name: str) -> Prepared:
+        if name not in cache:
+            tmp = tmp_path_factory.mktemp(name.replace(" ", "-"))
+            store, args = OPS[name].build(tmp)
+            before = state(store)
+            done = tmp / "done"
+            shutil.copytree(store, done)
+            t0 = time.perf_counter()
+            code = run_killed([done.as_posix() if a == str(store) else a for a in args], None)
+            seconds = time.perf_counter() - t0
+            assert code == 0, f"{name}: the uninterrupted run failed ({code})"
+            after = state(done)
+            assert after != before, f"{name}: the uninterrupted run changed nothing"
+            cache[name] = Prepared(store, args, before, after, seconds)
+        return cache[name]
+
+    return get
+
+
+def trial(p: Prepared, tmp: Path, rng: random.Random) -> str:
+    """One kill at a random point; returns what the store held afterwards (for the message)."""
+    store = tmp / p.store.name
+    shutil.copytree(p.store, store)
+    args = [str(store) if a == str(p.store) else a for a in p.args]
+    at = rng.uniform(0.0, p.seconds)
+    code = run_killed(args, at)
+    where = f"killed at {at:.2f} s of {p.seconds:.2f} s"
+    assert code in (None, 0), f"{where}: exit code {code}"
+    got = state(store)
+    open_store(store)  # still a readable store
+    for root in ROOTS:
+        for sid, digest in got[root].items():
+            assert digest in (p.before[root].get(sid), p.after[root].get(sid)), f"{where}: {root}/{sid} is torn"
+        lost = set(p.before[root]) - set(got[root])
+        assert not lost, f"{where}: {root} lost {sorted(lost)}"
+    # the same command again completes the job, whatever the kill left in .staging
+    assert run_killed(args, None) == 0, f"{where}: the rerun failed"
+    assert state(store) == p.after, f"{where}: the rerun did not reach the uninterrupted result"
+    n_new = sum(got[r].get(s) == p.after[r].get(s) != p.before[r].get(s) for r in ROOTS for s in got[r])
+    return f"{where}: {n_new} unit(s) committed"
+
+
+@pytest.mark.parametrize("name", sorted(OPS))
+def test_kill_at_a_random_point(tmp_path: Path, prepared: Callable[[str], Prepared], name: str) -> None:
+    trial(prepared(name), tmp_path, random.Random(f"{name}-default"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(OPS))
+def test_kill_twenty_times(tmp_path: Path, prepared: Callable[[str], Prepared], name: str) -> None:
+    p = prepared(name)
+    rng = random.Random(f"{name}-slow")
+    outcomes = []
+    for i in range(20):
+        outcomes.append(trial(p, tmp_path / f"t{i}", rng))
+    committed = {int(o.split(": ")[1].split()[0]) for o in outcomes}
+    assert len(committed) > 1, outcomes  # the kills landed before and after commits
