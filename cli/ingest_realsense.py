@@ -38,7 +38,11 @@ def register(app: typer.Typer) -> None:
         ] = "skip",
         fail_fast: Annotated[bool, typer.Option(help="Stop a batch at the first recording that fails")] = False,
         recover: Annotated[
-            bool, typer.Option(help="Read what a truncated recording holds (.bag without index, .mcap without summary)")
+            bool,
+            typer.Option(
+                help="Read what a cut-short recording holds (.bag without index, .mcap without summary, "
+                "ROS2 folder without metadata.yaml)"
+            ),
         ] = False,
         align_color: Annotated[
             bool | None,

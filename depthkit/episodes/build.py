@@ -2,13 +2,12 @@
 
 A set lives under ``datapoints/<name>/`` with arrays ``episode`` (position in the attrs'
 ``shards`` list), ``frame``, ``state``, ``actions``, ``labels``, ``flipped``, ``padded``; it
-is written under ``.staging/`` and renamed into place, so a set is either complete or absent.
+is written under ``.staging/`` and committed as a shard is (`publish`), so a set is either
+complete or absent, and a killed rebuild leaves the old set or the new one.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
 import uuid
 import warnings
 from typing import Any, cast
@@ -30,6 +29,7 @@ from depthkit.episodes.datapoints import (
 from depthkit.episodes.errors import EpisodeError
 from depthkit.store import format as fmt
 from depthkit.store.store import Store, utc_now
+from depthkit.store.writer import publish
 
 __all__ = ["EPISODE_VERSION", "build_datapoints", "datapoint_names", "episode_stats", "load_datapoints"]
 
@@ -156,17 +156,9 @@ def _write(store: Store, name: str, dp: Datapoints, attrs: dict[str, Any]) -> No
         arr = grp.create_array(f, shape=values.shape, dtype=values.dtype, chunks=values.shape or (1,))
         arr[...] = values
     grp.attrs[fmt.ATTRS_KEY] = meta
-    (base / fmt.DATAPOINTS).mkdir(exist_ok=True)
-    if not (base / fmt.DATAPOINTS / "zarr.json").exists():
-        zarr.open_group(store.group.store, path=fmt.DATAPOINTS, mode="a")
-    target = base / fmt.DATAPOINTS / name
-    old = None
-    if target.exists():
-        old = staging.parent / f"datapoints-{name}.old.{uuid.uuid4().hex[:12]}"
-        os.rename(target, old)
-    os.rename(staging, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    # the store's one commit: a set replaced by a process killed between its two renames is
+    # parked, and the next writable open (or `check --repair`) puts it back
+    publish(store, staging, name, replace=True, root=fmt.DATAPOINTS)
 
 
 def datapoint_names(store: Store) -> list[str]:

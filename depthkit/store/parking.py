@@ -20,7 +20,7 @@ from depthkit.store import format as fmt
 
 __all__ = ["Parked", "park_name", "parked_shards", "recover_parked"]
 
-_PARKED = re.compile(r"^(?P<id>.+)\.replaced\.(?P<root>shards|episodes)\.(?P<pid>\d+)\.[0-9a-f]+$")
+_PARKED = re.compile(r"^(?P<id>.+)\.replaced\.(?P<root>shards|episodes|datapoints)\.(?P<pid>\d+)\.[0-9a-f]+$")
 
 
 def park_name(shard_id: str, root: str) -> str:

@@ -1,6 +1,8 @@
 """kill -9 at random points of the commands that write: the store afterwards holds, for every
 shard, what it held before or what an uninterrupted run writes, nothing in between, and the
-same command run again finishes the job.
+same command run again finishes the job. Commands that replace (``--replace``, rebuilding a
+datapoint set) may leave a unit parked between their two renames; the next writable open puts
+it back, so those trials look after one.
 
 The command runs in a child process started by a forkserver (a fork of a process that ran
 torch can hang), in its own process group, and the whole group is killed, as the OOM killer
@@ -19,7 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from cli.main import app
+from depthkit.episodes.build import build_datapoints
 from depthkit.geometry import Intrinsics
 from depthkit.ingest.ros import write_recording
 from depthkit.label.coco import export_coco
@@ -41,6 +46,8 @@ class Op:
     """A command that writes, on a template store it is run against (copied per trial)."""
 
     build: Callable[[Path], tuple[Path, list[str]]]  # folder -> (store, arguments)
+    replace: bool = False  # replaces what is committed: whole again after the next writable open
+    spread: bool = True  # several units committed along the run (not one at its very end)
 
 
 def _ingest(tmp: Path) -> tuple[Path, list[str]]:
@@ -111,8 +118,25 @@ def _episodes_build(tmp: Path) -> tuple[Path, list[str]]:
     return store, ["episodes", "build", str(store), "--flip", "--balance", "0.3"]
 
 
+def _ingest_replace(tmp: Path) -> tuple[Path, list[str]]:
+    """Recordings already in the store, ingested again with other options: every shard replaced."""
+    store, args = _ingest(tmp)
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return store, [*args, "--replace", "--every", "2"]
+
+
+def _episodes_rebuild(tmp: Path) -> tuple[Path, list[str]]:
+    """A datapoint set already built, rebuilt with other options."""
+    store, args = _episodes_build(tmp)
+    build_datapoints(open_store(store, "a"), horizon=10)
+    return store, args
+
+
 OPS = {
     "ingest": Op(_ingest),
+    "ingest --replace": Op(_ingest_replace, replace=True),
+    "episodes rebuild": Op(_episodes_rebuild, replace=True, spread=False),
     "label import": Op(_label_import),
     "encode": Op(_encode),
     "episodes build": Op(_episodes_build),
@@ -126,6 +150,7 @@ class Prepared:
     before: dict[str, dict[str, str]]
     after: dict[str, dict[str, str]]
     seconds: float
+    replace: bool
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +171,7 @@ def prepared(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Prepar
             assert code == 0, f"{name}: the uninterrupted run failed ({code})"
             after = state(done)
             assert after != before, f"{name}: the uninterrupted run changed nothing"
-            cache[name] = Prepared(store, args, before, after, seconds)
+            cache[name] = Prepared(store, args, before, after, seconds, OPS[name].replace)
         return cache[name]
 
     return get
@@ -161,6 +186,8 @@ def trial(p: Prepared, tmp: Path, rng: random.Random) -> str:
     code = run_killed(args, at)
     where = f"killed at {at:.2f} s of {p.seconds:.2f} s"
     assert code in (None, 0), f"{where}: exit code {code}"
+    if p.replace:  # the guarantee: a replaced unit is back after the next writable open
+        open_store(store, "a")
     got = state(store)
     open_store(store)  # still a readable store
     for root in ROOTS:
@@ -189,4 +216,5 @@ def test_kill_twenty_times(tmp_path: Path, prepared: Callable[[str], Prepared], 
     for i in range(20):
         outcomes.append(trial(p, tmp_path / f"t{i}", rng))
     committed = {int(o.split(": ")[1].split()[0]) for o in outcomes}
-    assert len(committed) > 1, outcomes  # the kills landed before and after commits
+    if OPS[name].spread:
+        assert len(committed) > 1, outcomes  # the kills landed before and after commits

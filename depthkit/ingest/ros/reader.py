@@ -1,8 +1,10 @@
 """Opening any ROS recording as one stream of (topic, time, bytes).
 
-- ROS1 ``.bag`` files, ROS2 folders (``metadata.yaml`` + ``.db3``/``.mcap``), and bare ROS2
-  storage files or folders without ``metadata.yaml``: through rosbags, whose reader registers
-  custom types (``realsense_msgs/*``) from the recording's own definitions.
+- ROS1 ``.bag`` files, ROS2 folders (``metadata.yaml`` + ``.db3``/``.mcap``) and bare ROS2
+  ``.mcap`` files: through rosbags, whose reader registers custom types (``realsense_msgs/*``)
+  from the recording's own definitions. A ROS2 folder (or a ``.db3`` in one) without
+  ``metadata.yaml`` was never closed by its recorder (a power loss): it is refused unless
+  ``--recover`` is given, and then read from its storage files and marked recovered.
 - ``.mcap`` files of the ROS1 profile (``ros1msg`` schemas): through the ``mcap`` library,
   with their types registered in a ROS1 typestore.
 
@@ -15,16 +17,19 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Collection, Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import Any, BinaryIO, Literal
+from typing import Any, BinaryIO
 
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-from rosbags.typesys.store import Typestore
 
 from depthkit.ingest.errors import IngestError
+from depthkit.ingest.ros.stream import (
+    CorruptRecordingError,
+    Recording,
+    TopicInfo,
+    tolerant_deserialize,
+)
 
 __all__ = [
     "CorruptRecordingError",
@@ -35,15 +40,7 @@ __all__ = [
     "tolerant_deserialize",
 ]
 
-Serialization = Literal["ros1", "cdr"]
 _STORAGE_SUFFIXES = (".db3", ".mcap")
-
-
-@dataclass(frozen=True)
-class TopicInfo:
-    topic: str
-    msgtype: str  # rosbags style: "sensor_msgs/msg/Image"
-    count: int
 
 
 def _normalize_type(name: str) -> str:
@@ -77,49 +74,6 @@ def recording_paths(path: Path) -> list[Path]:
 
 def _storage_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
-
-
-class CorruptRecordingError(IngestError):
-    """The recording's container cannot be read as a whole (truncated, no index or summary)."""
-
-
-class Recording:
-    """An open recording: its topics, its messages in time order, and a tolerant deserializer."""
-
-    path: Path
-    serialization: Serialization
-    topics: dict[str, TopicInfo]
-    recovered: bool = False  # read without its index, summary or metadata.yaml
-
-    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
-        raise NotImplementedError
-
-    def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
-        raise NotImplementedError
-
-    def close(self) -> None:
-        raise NotImplementedError
-
-    def __enter__(self) -> Recording:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-    def _corrupt(self, exc: BaseException) -> IngestError:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return CorruptRecordingError(f"{self.path}: unreadable or corrupt recording ({detail})")
-
-
-def tolerant_deserialize(store: Typestore, raw: bytes | memoryview, msgtype: str, serialization: Serialization) -> Any:
-    """Deserialize, ignoring bytes a writer appended after the defined fields."""
-    if serialization == "ros1":
-        msgdef = store.get_msgdef(msgtype)
-        message, _ = msgdef.deserialize_ros1(raw, 0, msgdef.cls, store)
-        return message
-    return store.deserialize_cdr(raw, msgtype)
 
 
 class _RosbagsRecording(Recording):
@@ -227,7 +181,7 @@ def open_recording(path: str | Path, *, recover: bool = False) -> Recording:
     if not p.exists():
         raise IngestError(f"{p}: no such file or folder")
     try:
-        return _open(p)
+        return _open(p, recover)
     except CorruptRecordingError as exc:
         parts = _recoverable(p)
         if not parts:
@@ -249,7 +203,17 @@ def _recoverable(p: Path) -> list[Path]:
     return parts if parts and all(x.suffix == ".mcap" for x in parts) else []
 
 
-def _open(p: Path) -> Recording:
+def _unclosed(p: Path, parts: list[Path], recover: bool) -> None:
+    """Refuse a ROS2 bag its recorder never closed (no metadata.yaml) unless `recover` is given."""
+    if not recover:
+        kinds = "/".join(sorted({x.suffix for x in parts}))
+        raise IngestError(
+            f"{p}: ROS2 bag without metadata.yaml (its recorder never closed it, e.g. a power loss); "
+            f"--recover reads its {kinds} storage file(s)"
+        )
+
+
+def _open(p: Path, recover: bool) -> Recording:
     if p.is_dir():
         if (p / "metadata.yaml").exists():
             return _RosbagsRecording(p, [p])
@@ -260,6 +224,7 @@ def _open(p: Path) -> Recording:
             if len(parts) > 1:
                 raise IngestError(f"{p}: several ROS1-profile .mcap files; give them one by one")
             return _McapRos1Recording(parts[0])
+        _unclosed(p, parts, recover)
         return _RosbagsRecording(p, parts)
     if p.suffix == ".bag":
         return _RosbagsRecording(p, [p])
@@ -268,6 +233,8 @@ def _open(p: Path) -> Recording:
             return _McapRos1Recording(p)
         return _RosbagsRecording(p, [p])
     if p.suffix == ".db3":
+        if not (p.parent / "metadata.yaml").exists():
+            _unclosed(p, [p], recover)
         return _RosbagsRecording(p, [p])
     raise IngestError(f"{p}: not a ROS recording (expected .bag, .db3, .mcap or a ROS2 bag folder)")
 

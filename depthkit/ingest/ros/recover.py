@@ -31,7 +31,7 @@ from rosbags.typesys.msg import normalize_msgtype
 from rosbags.typesys.store import Typestore
 
 from depthkit.ingest.errors import IngestError
-from depthkit.ingest.ros.reader import Recording, Serialization, TopicInfo, tolerant_deserialize
+from depthkit.ingest.ros.stream import Recording, Serialization, TopicInfo, tolerant_deserialize
 
 __all__ = ["McapRecovered", "Ros1Recovered"]
 

@@ -78,7 +78,7 @@ def test_ros2_without_metadata_yaml(tmp_path: Path, where: str) -> None:
     (rec / "metadata.yaml").unlink()
     target = rec if where == "folder" else next(rec.glob("*.db3"))
     store = small_store(tmp_path / "s.zarr")
-    result = ingest_recording(store, target)
+    result = ingest_recording(store, target, IngestOptions(recover=True))  # refused without it: test_recover.py
     _check_depth(store, result.shard_id, [r * np.float32(0.001) for r in raw])
 
 

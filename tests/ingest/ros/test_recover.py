@@ -10,7 +10,7 @@ import pytest
 
 from depthkit.errors import DepthkitError
 from depthkit.ingest.ros import IngestOptions, ingest_recording, write_recording
-from depthkit.store import Store
+from depthkit.store import Store, open_store
 from tests.conftest import FIXTURES, tree_digest
 from tests.ingest.ros.helpers import PERIOD, START, K, as_units, depth_metres, expected_depth, small_store
 
@@ -105,13 +105,69 @@ def create_small(tmp: Path, hw: tuple[int, int]) -> Store:
     return create_store(tmp / "s.zarr", height=hw[0], width=hw[1], max_depth_m=10.0)
 
 
-def test_ros2_folder_without_metadata_is_read_from_its_db(tmp_path: Path) -> None:
-    raw = as_units(depth_metres(3), 0.001)
-    rec = write_recording(tmp_path / "bag", raw, storage="sqlite3", intrinsics=K)
+def _unclosed_ros2(tmp: Path, storage: str, n: int) -> tuple[Path, list[np.ndarray]]:
+    """A ROS2 bag as a recorder that lost power leaves it: storage files, no metadata.yaml."""
+    raw = as_units(depth_metres(n), 0.001)
+    rec = write_recording(tmp / "bag", raw, storage=storage, intrinsics=K)  # type: ignore[arg-type]
     (rec / "metadata.yaml").unlink()
+    return rec, [r * np.float32(0.001) for r in raw]
+
+
+@pytest.mark.parametrize(("storage", "where"), [("sqlite3", "folder"), ("sqlite3", "file"), ("mcap", "folder")])
+def test_ros2_bag_without_metadata_needs_recover(tmp_path: Path, storage: str, where: str) -> None:
+    rec, metres = _unclosed_ros2(tmp_path, storage, 5)
+    suffix = ".db3" if storage == "sqlite3" else ".mcap"
+    target = rec if where == "folder" else next(rec.glob("*.db3"))
     store = small_store(tmp_path / "s.zarr")
-    result = ingest_recording(store, rec)
-    assert store.shard(result.shard_id).extra["recovered"] is True
+    before = tree_digest(store.local_path)
+    with pytest.raises(DepthkitError) as refused:
+        ingest_recording(store, target)
+    line = str(refused.value)
+    assert "\n" not in line and line.startswith(f"{target}: ") and "metadata.yaml" in line
+    assert f"--recover reads its {suffix} storage file(s)" in line
+    assert tree_digest(store.local_path) == before
+    result = ingest_recording(store, target, IngestOptions(recover=True))
+    shard = store.shard(result.shard_id)
+    assert result.n_frames == shard.n_frames == 5
+    assert shard.extra["recovered"] is True and shard.extra["frames_recovered"] == 5
+    assert "recovered: 5 depth messages read" in result.message
+    got = shard.read(["depth", "valid", "timestamp_ns"])
+    np.testing.assert_array_equal(got["timestamp_ns"], START + (np.arange(5) + 1) * PERIOD)
+    for i, m in enumerate(metres):
+        want, valid = expected_depth(m)
+        np.testing.assert_array_equal(got["valid"][i], valid)
+        np.testing.assert_allclose(got["depth"][i] / 1000.0, want, atol=0.0006)
+
+
+def test_ros2_bag_with_metadata_is_not_marked_recovered(tmp_path: Path) -> None:
+    rec = write_recording(tmp_path / "bag", as_units(depth_metres(3), 0.001), storage="sqlite3", intrinsics=K)
+    store = small_store(tmp_path / "s.zarr")
+    for recover in (False, True):
+        result = ingest_recording(store, rec, IngestOptions(recover=recover, replace=True))
+        extra = store.shard(result.shard_id).extra
+        assert result.n_frames == 3 and "recovered" not in extra and "frames_recovered" not in extra
+
+
+def test_cli_refuses_a_ros2_folder_without_metadata_then_recovers(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    rec, _ = _unclosed_ros2(tmp_path, "sqlite3", 4)
+    store = tmp_path / "s.zarr"
+    small_store(store)
+    before = tree_digest(store)
+    runner = CliRunner()
+    failed = runner.invoke(app, ["ingest", "realsense", str(store), str(rec)])
+    assert failed.exit_code == 2 and "Traceback" not in failed.output
+    assert "metadata.yaml" in failed.output and "--recover" in failed.output
+    assert tree_digest(store) == before
+    done = runner.invoke(app, ["ingest", "realsense", str(store), str(rec), "--recover"])
+    assert done.exit_code == 0, done.output
+    assert "recovered: 4 depth messages read" in done.output
+    opened = open_store(store)
+    (shard_id,) = opened.shard_ids()
+    assert opened.shard(shard_id).extra["recovered"] is True and opened.shard(shard_id).extra["frames_recovered"] == 4
 
 
 def test_recover_on_an_intact_bag_changes_nothing(tmp_path: Path) -> None:
