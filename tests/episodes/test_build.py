@@ -13,9 +13,8 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from depthkit.episodes.build import build_datapoints, load_datapoints
-from depthkit.geometry import Intrinsics
-from depthkit.store import ShardWriter, Source, create_store, open_store
-from depthkit.store import format as fmt
+from depthkit.store import create_store, open_store
+from tests.episodes.helpers import write_episodes
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -38,35 +37,7 @@ REBUILD_KILLED = textwrap.dedent(
 
 def episode_store(path: Path) -> Path:
     """One episode shard of three short episodes, as `episodes collect` lays them out."""
-    store = create_store(path, height=16, width=16)
-    rng = np.random.default_rng(0)
-    with ShardWriter(
-        store,
-        "world0",
-        source=Source("sim", "test://episodes/0", "0" * 64),
-        sequence="world0",
-        intrinsics=Intrinsics(10.0, 10.0, 8.0, 8.0),
-        root=fmt.EPISODES,
-        extra={"config": {"collect": {"timing": {"horizon": 5, "v_max": 2.0}}}},
-    ) as writer:
-        for e in range(3):
-            n = 12 + e
-            for k in range(n):
-                writer.append(
-                    rng.uniform(0.5, 9.0, (16, 16)).astype(np.float32),
-                    timestamp_ns=k,
-                    step={
-                        "state": rng.normal(size=6).astype(np.float32),
-                        "action": rng.normal(size=4).astype(np.float32),
-                        "reference": rng.normal(size=4).astype(np.float32),
-                        "collided": np.bool_(k == n - 1 and e != 1),
-                        "episode": np.int32(e),
-                        "step": np.int32(k),
-                        "position": rng.normal(size=3).astype(np.float32),
-                        "yaw": np.float32(rng.uniform(-3, 3)),
-                    },
-                )
-        writer.commit()
+    write_episodes(create_store(path, height=16, width=16), 0, [12, 13, 14], horizon=5, rng=np.random.default_rng(0))
     return path
 
 

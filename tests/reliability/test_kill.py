@@ -25,12 +25,12 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from depthkit.episodes.build import build_datapoints
-from depthkit.geometry import Intrinsics
 from depthkit.ingest.ros import write_recording
 from depthkit.label.coco import export_coco
-from depthkit.store import ShardWriter, Source, create_store, open_store
+from depthkit.store import create_store, open_store
 from depthkit.store import format as fmt
 from tests.data.conftest import add_sequence
+from tests.episodes.helpers import write_episodes
 from tests.ingest.ros.helpers import K, as_units, depth_metres, small_store
 from tests.reliability.helpers import run_killed, sevae_checkpoint, shard_digests
 
@@ -86,35 +86,8 @@ def _episodes_build(tmp: Path) -> tuple[Path, list[str]]:
     store = tmp / "e.zarr"
     st = create_store(store, height=54, width=96)
     rng = np.random.default_rng(0)
-    collect = {"collect": {"timing": {"horizon": 15, "v_max": 2.0}}}
     for w in range(2):
-        with ShardWriter(
-            st,
-            f"world{w}",
-            source=Source("sim", f"test://episodes/{w}", f"{w:064x}"),
-            sequence=f"world{w}",
-            intrinsics=Intrinsics(40.0, 40.0, 48.0, 27.0),
-            root=fmt.EPISODES,
-            extra={"config": collect},
-        ) as writer:
-            for e in range(3):
-                n = 40 + 5 * e
-                for k in range(n):
-                    writer.append(
-                        rng.uniform(0.5, 9.0, (54, 96)).astype(np.float32),
-                        timestamp_ns=k,
-                        step={
-                            "state": rng.normal(size=6).astype(np.float32),
-                            "action": rng.normal(size=4).astype(np.float32),
-                            "reference": rng.normal(size=4).astype(np.float32),
-                            "collided": np.bool_(k == n - 1 and e != 1),
-                            "episode": np.int32(e),
-                            "step": np.int32(k),
-                            "position": rng.normal(size=3).astype(np.float32),
-                            "yaw": np.float32(rng.uniform(-3, 3)),
-                        },
-                    )
-            writer.commit()
+        write_episodes(st, w, [40, 45, 50], horizon=15, rng=rng)
     return store, ["episodes", "build", str(store), "--flip", "--balance", "0.3"]
 
 
