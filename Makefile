@@ -25,7 +25,7 @@ test: setup
 	$(PY) -m pytest -q -p no:cacheprovider
 
 lint: setup
-	$(VENV)/bin/ruff check depthkit cli tests bench examples
+	$(VENV)/bin/ruff check depthkit cli tests bench examples experiments
 	$(VENV)/bin/mypy depthkit cli
 
 bench: setup

@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from depthkit.data import StoreDataset, make_loader
-from depthkit.geometry import Intrinsics
+from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, create_store
 from depthkit.store.check import check_store
-from depthkit.synthetic import synthetic_frames
+from depthkit.vehicle.camera import camera_intrinsics
 
 
 def build(path: Path, n: int) -> None:
@@ -40,7 +40,7 @@ def build(path: Path, n: int) -> None:
         "bench",
         source=Source("sim", "bench", "0" * 64),
         sequence="bench",
-        intrinsics=Intrinsics.from_fov(480, 270, 87),
+        intrinsics=camera_intrinsics(480, 270),
     ) as w:
         for k, f in enumerate(frames):
             j = w.append(f.depth_m, timestamp_ns=k, instances=f.instances)

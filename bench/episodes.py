@@ -15,14 +15,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from depthkit.episodes.collect import CollectConfig, alternatives, collides
+from depthkit.episodes.collect import CollectConfig, alternatives
 from depthkit.episodes.datapoints import episode_datapoints
-from depthkit.episodes.dynamics import Robot, RobotState
-from depthkit.episodes.primitives import PrimitiveLibrary, from_reference, sample_primitive, to_reference
-from depthkit.geometry import Intrinsics
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.render import Renderer
 from depthkit.sim.world import World, generate_world, preset_config
+from depthkit.vehicle.camera import camera_intrinsics
+from depthkit.vehicle.collision import collides
+from depthkit.vehicle.dynamics import Robot, RobotState
+from depthkit.vehicle.primitives import PrimitiveLibrary, from_reference, sample_primitive, to_reference
 
 
 def main() -> None:
@@ -32,7 +33,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = CollectConfig(preset=args.preset)
     world = generate_world(preset_config(args.preset, seed=0))
-    renderer = Renderer(480, 270, Intrinsics.from_fov(480, 270, 87.0), 10.0)
+    renderer = Renderer(480, 270, camera_intrinsics(480, 270), 10.0)
     robot = Robot(cfg.robot, cfg.timing)
     rng = np.random.default_rng(0)
     t_render = t_dyn = t_coll = 0.0

@@ -21,9 +21,10 @@ from pathlib import Path
 
 os.environ.setdefault("DEPTHKIT_QUIET", "1")
 
-from depthkit.ingest.common import file_sha256
-from depthkit.ingest.nyu import ingest_nyu, write_demo_mat
+from depthkit.ingest.nyu import ingest_nyu
+from depthkit.samples.nyu import write_demo_mat
 from depthkit.store import open_store
+from depthkit.store.ids import file_sha256
 
 
 def _generate(path: str, n: int) -> None:

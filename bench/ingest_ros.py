@@ -32,20 +32,22 @@ from pathlib import Path
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from depthkit.geometry import Intrinsics, fit_depth
-from depthkit.ingest.ros import ingest_recording, write_recording
+from depthkit.geometry import fit_depth
+from depthkit.ingest.ros import ingest_recording
+from depthkit.samples.frames import synthetic_frames
+from depthkit.samples.ros import write_recording
 from depthkit.store import ShardWriter, Source, create_store
-from depthkit.synthetic import synthetic_frames
+from depthkit.vehicle.camera import HFOV_DEG, camera_intrinsics
 
 
 def _vga_colour_bag(path: Path, n: int, unique: int) -> Path:
     """A realsense-ros style ROS1 bag: VGA raw 16UC1 depth + JPEG colour, `unique` scenes cycled."""
     from rosbags.rosbag1 import Writer as Writer1
 
-    from depthkit.ingest.ros import encode as enc
+    from depthkit.samples import ros_messages as enc
 
     h, w = 480, 640
-    fx = w / (2 * np.tan(np.radians(87) / 2))
+    fx = w / (2 * np.tan(np.radians(HFOV_DEG) / 2))
     ts = enc.typestore_for(1)
     scenes = synthetic_frames(unique, h, w, seed=7)
     depth = [np.round(f.depth_m * 1000).astype(np.uint16) for f in scenes]
@@ -116,7 +118,7 @@ def aligned(n: int, unique: int) -> None:
     from depthkit.ingest.ros import IngestOptions
 
     (h, w), (ch, cw) = (720, 1280), (1080, 1920)
-    fx, cfx = w / (2 * np.tan(np.radians(87) / 2)), cw / (2 * np.tan(np.radians(69) / 2))
+    fx, cfx = w / (2 * np.tan(np.radians(HFOV_DEG) / 2)), cw / (2 * np.tan(np.radians(69) / 2))
     tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-ros-aligned-"))
     try:
         scenes = synthetic_frames(min(unique, n), h, w, seed=7)
@@ -161,7 +163,7 @@ def aligned(n: int, unique: int) -> None:
             "bench",
             source=Source("ros", "bench", "0" * 64),
             sequence="bench",
-            intrinsics=Intrinsics.from_fov(hw[1], hw[0], 87),
+            intrinsics=camera_intrinsics(hw[1], hw[0]),
             with_color=True,
         ) as writer:
             for i in range(n):
@@ -169,7 +171,7 @@ def aligned(n: int, unique: int) -> None:
             writer.commit()
         t_write = time.perf_counter() - t
 
-        from depthkit.ingest.common import file_sha256
+        from depthkit.store.ids import file_sha256
 
         t = time.perf_counter()
         file_sha256(bag)
@@ -214,7 +216,7 @@ def main() -> None:
     n, h, w = args.frames, 480, 848
     tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-ros-"))
     try:
-        fx = w / (2 * np.tan(np.radians(87) / 2))
+        fx = w / (2 * np.tan(np.radians(HFOV_DEG) / 2))
         scenes = synthetic_frames(min(args.unique, n), h, w, seed=7)
         unique = [np.round(f.depth_m * 1000).astype(np.uint16) for f in scenes]
         depth = [unique[i % len(unique)] for i in range(n)]
@@ -244,7 +246,7 @@ def main() -> None:
             "bench",
             source=Source("ros", "bench", "0" * 64),
             sequence="bench",
-            intrinsics=Intrinsics.from_fov(hw[1], hw[0], 87),
+            intrinsics=camera_intrinsics(hw[1], hw[0]),
         ) as writer:
             for i in range(n):
                 writer.append(fitted[i % len(fitted)], timestamp_ns=i)

@@ -23,10 +23,10 @@ from depthkit.data import StoreDataset, make_loader, make_split
 from depthkit.data.dataset import batch_tensor, collate_batch
 from depthkit.data.loader import ThreadLoader
 from depthkit.data.normalize import normalize_depth
-from depthkit.geometry import Intrinsics
 from depthkit.label.weights import FrameWeigher
+from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, create_store
-from depthkit.synthetic import synthetic_frames
+from depthkit.vehicle.camera import camera_intrinsics
 
 
 class NpyDataset(Dataset[dict[str, torch.Tensor]]):
@@ -106,7 +106,7 @@ def main() -> None:
             f"seq{s}",
             source=Source("sim", "bench", f"{s:064x}"),
             sequence=f"seq{s}",
-            intrinsics=Intrinsics.from_fov(480, 270, 87),
+            intrinsics=camera_intrinsics(480, 270),
         ) as w:
             for i, f in enumerate(frames):
                 w.append(f.depth_m, timestamp_ns=i, instances=f.instances)

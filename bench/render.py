@@ -22,6 +22,7 @@ from depthkit.geometry import Intrinsics
 from depthkit.sim.poses import sample_poses
 from depthkit.sim.render import GL_FROM_CV, Renderer, id_colors, import_pyrender
 from depthkit.sim.world import World, generate_world, preset_config
+from depthkit.vehicle.camera import camera_intrinsics
 
 W, H, MAX_DEPTH = 480, 270, 10.0
 
@@ -54,7 +55,7 @@ def main() -> None:
     args = ap.parse_args()
 
     pr = import_pyrender("egl")
-    intr = Intrinsics.from_fov(W, H, 87.0)
+    intr = camera_intrinsics(W, H)
     world = generate_world(preset_config(args.preset, seed=0))
     poses = [p.matrix for p in sample_poses(world, args.frames, np.random.default_rng(0))]
     n_tris = sum(len(s.mesh(np.array([[0, 0, 0], [1, 1, 1.0]]))[1]) for o in world.objects for s in o.shapes)

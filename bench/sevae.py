@@ -38,13 +38,13 @@ import torch
 
 from depthkit.data import StoreDataset, make_loader, make_split
 from depthkit.data.normalize import normalize_depth
-from depthkit.geometry import Intrinsics
 from depthkit.label import thin_weights
 from depthkit.models import SeVAE, sevae_loss
+from depthkit.models.input import batch_to_input
 from depthkit.models.precision import autocast, bf16_supported, channels_last, to_layout
+from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, create_store
-from depthkit.synthetic import synthetic_frames
-from depthkit.train.data import prepare_batch
+from depthkit.vehicle.camera import camera_intrinsics
 
 
 def build_store(root: Path, frames: int, height: int, width: int) -> Path:
@@ -57,7 +57,7 @@ def build_store(root: Path, frames: int, height: int, width: int) -> Path:
             f"seq{s}",
             source=Source("sim", "bench", f"{s:064x}"),
             sequence=f"seq{s}",
-            intrinsics=Intrinsics.from_fov(width, height, 87),
+            intrinsics=camera_intrinsics(width, height),
         ) as w:
             for i, f in enumerate(fr):
                 w.append(f.depth_m, timestamp_ns=i, instances=f.instances)
@@ -97,7 +97,7 @@ class Trainer:
         t = time.perf_counter()
         for _ in range(steps):
             b = next(self.it)
-            step(self.model, self.opt, *prepare_batch(b, self.size, self.device))
+            step(self.model, self.opt, *batch_to_input(b, self.size, self.device))
             self.frames += len(b["depth"]) if timed else 0
         sync(self.device)
         self.seconds += time.perf_counter() - t if timed else 0.0

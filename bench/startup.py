@@ -39,7 +39,8 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-startup-"))
     try:
-        from depthkit.ingest.ros import ingest_recording, write_recording
+        from depthkit.ingest.ros import ingest_recording
+        from depthkit.samples.ros import write_recording
         from depthkit.store import create_store
 
         store = create_store(tmp / "s.zarr", height=27, width=48)

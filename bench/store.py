@@ -30,11 +30,11 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec, Crc32cCodec, ZstdCodec
 
-from depthkit.geometry import Intrinsics
+from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, create_store, open_store, quantize_depth
 from depthkit.store import writer as writer_module
 from depthkit.store.blocks import read_encoded_block, write_block
-from depthkit.synthetic import synthetic_frames
+from depthkit.vehicle.camera import camera_intrinsics
 
 
 def du(path: Path) -> int:
@@ -62,7 +62,7 @@ def main() -> None:
         "bench",
         source=Source("sim", "bench", "0" * 64),
         sequence="bench",
-        intrinsics=Intrinsics.from_fov(480, 270, 87),
+        intrinsics=camera_intrinsics(480, 270),
     ) as w:
         for i in range(n):
             w.append(depth_m[i], timestamp_ns=i, instances=inst[i])
@@ -184,7 +184,7 @@ def _write_shard(store_path: Path, depth_m: np.ndarray, inst: np.ndarray) -> tup
     store = create_store(store_path)
     t, c = time.perf_counter(), time.process_time()
     with ShardWriter(
-        store, "b", source=Source("sim", "b", "0" * 64), sequence="b", intrinsics=Intrinsics.from_fov(480, 270, 87)
+        store, "b", source=Source("sim", "b", "0" * 64), sequence="b", intrinsics=camera_intrinsics(480, 270)
     ) as w:
         for i in range(len(depth_m)):
             w.append(depth_m[i], timestamp_ns=i, instances=inst[i])

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 
 from depthkit.data import StoreDataset, make_loader
-from depthkit.geometry import Intrinsics
+from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, create_store
-from depthkit.synthetic import synthetic_frames
+from depthkit.vehicle.camera import camera_intrinsics
 from depthkit.view import view_store
 
 PER_SHARD = 128
@@ -40,7 +40,7 @@ def build(path: Path, frames: int) -> None:
             f"seq{s}",
             source=Source("realsense" if color else "sim", "bench", f"{s:064x}"),
             sequence=f"seq{s}",
-            intrinsics=Intrinsics.from_fov(480, 270, 87),
+            intrinsics=camera_intrinsics(480, 270),
             with_color=color,
         ) as w:
             for i, f in enumerate(synthetic_frames(n, seed=s)):

@@ -20,7 +20,17 @@ if TYPE_CHECKING:
 P = ParamSpec("P")
 R = TypeVar("R")
 
-__all__ = ["is_side", "os_error_line", "say", "user_errors"]
+__all__ = ["GROUPS", "add_command", "is_side", "os_error_line", "say", "user_errors"]
+
+# The command groups (``depthkit ingest ...``) and their help. A group appears on the
+# root app when `add_command` adds its first command.
+GROUPS = {
+    "ingest": "Bring recordings, datasets and simulated scenes into a store.",
+    "label": "Thin-obstacle labels: decide from width, propose, round-trip with CVAT.",
+    "episodes": "Collision episodes in simulation and CPN datapoints.",
+    "train": "Train models from a store.",
+    "eval": "Evaluate trained models.",
+}
 
 # Parameters that name the place a command writes to, in the order they are tried when an
 # OS error does not say which file it concerns (a full disk, for one).
@@ -85,3 +95,22 @@ def user_errors(func: Callable[P, R]) -> Callable[P, R]:
             raise typer.Exit(code=130) from None
 
     return wrapper
+
+
+def add_command(app: typer.Typer, path: str, func: Callable[..., None]) -> None:
+    """Add `func` to the root `app` as ``depthkit PATH`` ("info", "train sevae"), with user errors
+    as one line and exit code 2: the one way every CLI module registers its commands."""
+    *group, name = path.split()
+    if len(group) > 1:
+        raise ValueError(f"{path!r}: commands nest one group deep at most")
+    target = _group(app, group[0]) if group else app
+    target.command(name)(user_errors(func))
+
+
+def _group(app: typer.Typer, name: str) -> typer.Typer:
+    for info in app.registered_groups:
+        if info.name == name and info.typer_instance is not None:
+            return info.typer_instance
+    sub = typer.Typer(help=GROUPS[name], no_args_is_help=True)
+    app.add_typer(sub, name=name)
+    return sub

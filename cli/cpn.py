@@ -7,8 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import say, user_errors
-from cli.train import eval_app, train_app
+from cli.common import add_command, say
 
 __all__ = ["register"]
 
@@ -118,6 +117,6 @@ def nav(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``train cpn`` and ``eval nav`` to the groups that `cli.train` registers on `app`."""
-    train_app.command("cpn")(user_errors(cpn))
-    eval_app.command("nav")(user_errors(nav))
+    """Add ``train cpn`` and ``eval nav`` to `app`."""
+    add_command(app, "train cpn", cpn)
+    add_command(app, "eval nav", nav)

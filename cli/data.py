@@ -7,72 +7,76 @@ from typing import Annotated, Literal, cast
 
 import typer
 
-from cli.common import is_side, say, user_errors
+from cli.common import add_command, is_side, say
 
 __all__ = ["register"]
 
 
-def register(app: typer.Typer) -> None:
-    @app.command()
-    @user_errors
-    def split(
-        store: Annotated[str, typer.Argument(help="Store path")],
-        val: Annotated[float, typer.Option(help="Fraction of frames for validation")] = 0.2,
-        seed: Annotated[int, typer.Option(help="Seed of the assignment")] = 0,
-        by: Annotated[str, typer.Option(help="sequence (no leaks between sides) or frame")] = "sequence",
-        name: Annotated[str, typer.Option(help="Name of the split; several may coexist")] = "default",
-        ignore_official: Annotated[bool, typer.Option(help="Ignore NYU's official split")] = False,
-    ) -> None:
-        """Make a deterministic train/val split and keep it in the store."""
-        from depthkit.data import make_split, split_table  # torch: imported by the commands that need it
-        from depthkit.store import open_store
+def split(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    val: Annotated[float, typer.Option(help="Fraction of frames for validation")] = 0.2,
+    seed: Annotated[int, typer.Option(help="Seed of the assignment")] = 0,
+    by: Annotated[str, typer.Option(help="sequence (no leaks between sides) or frame")] = "sequence",
+    name: Annotated[str, typer.Option(help="Name of the split; several may coexist")] = "default",
+    ignore_official: Annotated[bool, typer.Option(help="Ignore NYU's official split")] = False,
+) -> None:
+    """Make a deterministic train/val split and keep it in the store."""
+    from depthkit.data import make_split, split_table  # torch: imported by the commands that need it
+    from depthkit.store import open_store
 
-        s = open_store(store, "a")
-        by_value: Literal["sequence", "frame"] = "frame" if by == "frame" else "sequence"
-        if by not in ("sequence", "frame"):
-            from depthkit.data.errors import DataError
-
-            raise DataError(f"{store}: --by must be 'sequence' or 'frame', got {by!r}")
-        sp = make_split(s, name=name, val=val, seed=seed, by=by_value, use_official=not ignore_official)
-        say(f"split {sp.name!r} of {store} (val {val:.0%}, by {by}):")
-        say(f"  {'kind':10s} {'train':>8s} {'val':>8s} {'train lab.':>10s} {'val lab.':>9s} {'val %':>7s} {'off':>7s}")
-        for r in split_table(s, sp):
-            say(
-                f"  {r['kind']:10s} {r['train']:8d} {r['val']:8d} {r['train_labeled']:10d} {r['val_labeled']:9d} "
-                f"{r['val_ratio'] * 100:6.1f}% {r['off_target'] * 100:+6.1f}%"
-            )
-
-    @app.command()
-    @user_errors
-    def export(
-        store: Annotated[str, typer.Argument(help="Store path")],
-        out: Annotated[Path, typer.Argument(help="Output file (hdf5) or folder (zarr)")],
-        split: Annotated[str, typer.Option(help="Split name")] = "default",
-        side: Annotated[str, typer.Option(help="train or val")] = "train",
-        format: Annotated[str, typer.Option(help="hdf5 or zarr")] = "hdf5",
-        depth: Annotated[str, typer.Option(help="uint16 (store units) or float32 (metres)")] = "uint16",
-        w_const: Annotated[float, typer.Option(help="Weighting W_const")] = 6000.0,
-        nu_min: Annotated[float, typer.Option(help="Weighting ν_min")] = 15.0,
-        p_min: Annotated[int, typer.Option(help="Weighting p_min")] = 40,
-        overwrite: Annotated[bool, typer.Option(help="Replace an existing export")] = False,
-    ) -> None:
-        """Export one side of a split with depth, valid, weights, instances and index."""
-        from depthkit.data import export_split
+    s = open_store(store, "a")
+    by_value: Literal["sequence", "frame"] = "frame" if by == "frame" else "sequence"
+    if by not in ("sequence", "frame"):
         from depthkit.data.errors import DataError
-        from depthkit.data.export import DepthDtype, Format
-        from depthkit.label.weights import WeightConfig
-        from depthkit.store import open_store
 
-        if not is_side(side):
-            raise DataError(f"{out}: --side must be train or val, got {side!r}")
-        path = export_split(
-            open_store(store),
-            out,
-            split=split,
-            side=side,
-            format=cast(Format, format),  # export_split validates format and depth
-            depth_dtype=cast(DepthDtype, depth),
-            weights=WeightConfig(w_const, nu_min, p_min),
-            overwrite=overwrite,
+        raise DataError(f"{store}: --by must be 'sequence' or 'frame', got {by!r}")
+    sp = make_split(s, name=name, val=val, seed=seed, by=by_value, use_official=not ignore_official)
+    say(f"split {sp.name!r} of {store} (val {val:.0%}, by {by}):")
+    say(f"  {'kind':10s} {'train':>8s} {'val':>8s} {'train lab.':>10s} {'val lab.':>9s} {'val %':>7s} {'off':>7s}")
+    for r in split_table(s, sp):
+        say(
+            f"  {r['kind']:10s} {r['train']:8d} {r['val']:8d} {r['train_labeled']:10d} {r['val_labeled']:9d} "
+            f"{r['val_ratio'] * 100:6.1f}% {r['off_target'] * 100:+6.1f}%"
         )
-        say(f"wrote {path}")
+
+
+def export(
+    store: Annotated[str, typer.Argument(help="Store path")],
+    out: Annotated[Path, typer.Argument(help="Output file (hdf5) or folder (zarr)")],
+    split: Annotated[str, typer.Option(help="Split name")] = "default",
+    side: Annotated[str, typer.Option(help="train or val")] = "train",
+    format: Annotated[str, typer.Option(help="hdf5 or zarr")] = "hdf5",
+    depth: Annotated[str, typer.Option(help="uint16 (store units) or float32 (metres)")] = "uint16",
+    w_const: Annotated[float, typer.Option(help="Weighting W_const")] = 6000.0,
+    nu_min: Annotated[float, typer.Option(help="Weighting ν_min")] = 15.0,
+    p_min: Annotated[int, typer.Option(help="Weighting p_min")] = 40,
+    proposals: Annotated[bool, typer.Option("--proposals", help="Weigh proposed thin labels too")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing export")] = False,
+) -> None:
+    """Export one side of a split with depth, valid, weights, instances and index."""
+    from depthkit.data import export_split
+    from depthkit.data.errors import DataError
+    from depthkit.data.export import DepthDtype, Format
+    from depthkit.label.weights import WeightConfig
+    from depthkit.store import open_store
+
+    if not is_side(side):
+        raise DataError(f"{out}: --side must be train or val, got {side!r}")
+    path = export_split(
+        open_store(store),
+        out,
+        split=split,
+        side=side,
+        format=cast(Format, format),  # export_split validates format and depth
+        depth_dtype=cast(DepthDtype, depth),
+        weights=WeightConfig(w_const, nu_min, p_min),
+        include_proposals=proposals,
+        overwrite=overwrite,
+    )
+    say(f"wrote {path}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``split`` and ``export`` to `app`."""
+    add_command(app, "split", split)
+    add_command(app, "export", export)

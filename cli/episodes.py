@@ -8,15 +8,11 @@ from typing import Annotated
 
 import typer
 
-from cli.common import say, user_errors
+from cli.common import add_command, say
 
 __all__ = ["register"]
 
-episodes_app = typer.Typer(help="Collision episodes in simulation and CPN datapoints.", no_args_is_help=True)
 
-
-@episodes_app.command()
-@user_errors
 def collect(
     store: Annotated[str, typer.Argument(help="Store path (created when missing)")],
     preset: Annotated[str, typer.Option(help="sparse, medium or dense")] = "dense",
@@ -43,7 +39,7 @@ def collect(
 ) -> None:
     """Fly random motion primitives (or the planner) until collision or timeout, recording what the camera saw."""
     from depthkit.episodes.collect import CollectConfig, collect_episodes
-    from depthkit.episodes.dynamics import RobotConfig, Timing
+    from depthkit.vehicle.dynamics import RobotConfig, Timing
 
     policy_cfg = None
     if planner is not None:
@@ -71,17 +67,13 @@ def collect(
     target = create_store(store, exist_ok=True)
     policy = None
     if policy_cfg is not None:
-        from depthkit.geometry import Intrinsics
-        from depthkit.navigation.policy import planner_policy_factory
+        from depthkit.navigation.policy import make_planner_policy
 
-        fx = Intrinsics.from_fov(target.meta.width, target.meta.height, cfg.hfov_deg).fx
-        policy = planner_policy_factory(policy_cfg, cfg, target.meta.max_depth_m, fx)
+        policy = make_planner_policy(policy_cfg, cfg, target)
     ids = collect_episodes(target, cfg, backend=backend, replace=replace, say=say, policy=policy)
     say(f"{len(ids)} episode shard(s) in {store}: {', '.join(ids)}")
 
 
-@episodes_app.command()
-@user_errors
 def build(
     store: Annotated[str, typer.Argument(help="Store path")],
     flip: Annotated[bool, typer.Option(help="Add left-right mirrored datapoints")] = False,
@@ -107,8 +99,6 @@ def build(
     say(f"datapoints {out!r}: {len(dp)} (positive ratio {dp.positive_ratio:.3f})")
 
 
-@episodes_app.command()
-@user_errors
 def stats(
     store: Annotated[str, typer.Argument(help="Store path")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
@@ -129,8 +119,6 @@ def stats(
         say(f"  datapoints {name!r}: {d['datapoints']}, positive ratio {d['positive_ratio']:.3f}, T = {d['horizon']}")
 
 
-@episodes_app.command()
-@user_errors
 def plot(
     store: Annotated[str, typer.Argument(help="Store path")],
     out: Annotated[Path, typer.Argument(help="PNG to write")],
@@ -145,4 +133,8 @@ def plot(
 
 
 def register(app: typer.Typer) -> None:
-    app.add_typer(episodes_app, name="episodes")
+    """Add ``episodes collect``, ``episodes build``, ``episodes stats`` and ``episodes plot`` to `app`."""
+    add_command(app, "episodes collect", collect)
+    add_command(app, "episodes build", build)
+    add_command(app, "episodes stats", stats)
+    add_command(app, "episodes plot", plot)

@@ -7,17 +7,11 @@ from typing import Annotated
 
 import typer
 
-from cli.common import say, user_errors
+from cli.common import add_command, say
 
-__all__ = ["label_app", "register"]
-
-label_app = typer.Typer(
-    help="Thin-obstacle labels: decide from width, propose, round-trip with CVAT.", no_args_is_help=True
-)
+__all__ = ["register"]
 
 
-@label_app.command("auto")
-@user_errors
 def auto(
     store: Annotated[str, typer.Argument(help="Store path")],
     max_width_m: Annotated[float, typer.Option("--max-width-m", help="Thin below this cross-section (m)")] = 0.05,
@@ -50,8 +44,6 @@ def auto(
         say(f"  {proposed.total('proposals')} proposals on {proposed.total('frames')} unlabeled real frames")
 
 
-@label_app.command("export")
-@user_errors
 def export(
     store: Annotated[str, typer.Argument(help="Store path")],
     out: Annotated[Path, typer.Argument(help="Folder for images/ and annotations/instances_default.json")],
@@ -70,8 +62,6 @@ def export(
     say(f"wrote {total} frames and {path}")
 
 
-@label_app.command("import")
-@user_errors
 def import_(
     store: Annotated[str, typer.Argument(help="Store path")],
     coco_json: Annotated[Path, typer.Argument(help="COCO instances JSON from the labeling tool")],
@@ -85,5 +75,7 @@ def import_(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``depthkit label`` to the root `app`."""
-    app.add_typer(label_app, name="label")
+    """Add ``label auto``, ``label export`` and ``label import`` to `app`."""
+    add_command(app, "label auto", auto)
+    add_command(app, "label export", export)
+    add_command(app, "label import", import_)

@@ -8,99 +8,101 @@ from typing import Annotated
 
 import typer
 
-from cli.common import say, user_errors
+from cli.common import add_command, say
 
 __all__ = ["register"]
 
 
-def register(app: typer.Typer) -> None:
-    @app.command()
-    @user_errors
-    def init(
-        store: Annotated[str, typer.Argument(help="Path or URL of the new store")],
-        height: Annotated[int, typer.Option(help="Frame height in pixels")] = 270,
-        width: Annotated[int, typer.Option(help="Frame width in pixels")] = 480,
-        max_depth: Annotated[float, typer.Option(help="Sensor range in metres; farther is invalid")] = 10.0,
-        depth_unit: Annotated[float, typer.Option(help="Metres per stored depth unit")] = 0.001,
-    ) -> None:
-        """Create an empty store."""
-        from depthkit.store import create_store  # zarr: only in the commands that open a store
+def init(
+    store: Annotated[str, typer.Argument(help="Path or URL of the new store")],
+    height: Annotated[int, typer.Option(help="Frame height in pixels")] = 270,
+    width: Annotated[int, typer.Option(help="Frame width in pixels")] = 480,
+    max_depth: Annotated[float, typer.Option(help="Sensor range in metres; farther is invalid")] = 10.0,
+    depth_unit: Annotated[float, typer.Option(help="Metres per stored depth unit")] = 0.001,
+) -> None:
+    """Create an empty store."""
+    from depthkit.store import create_store  # zarr: only in the commands that open a store
 
-        s = create_store(store, height=height, width=width, max_depth_m=max_depth, depth_unit_m=depth_unit)
-        say(f"created {s.path} ({height}x{width}, max depth {max_depth} m)")
+    s = create_store(store, height=height, width=width, max_depth_m=max_depth, depth_unit_m=depth_unit)
+    say(f"created {s.path} ({height}x{width}, max depth {max_depth} m)")
 
-    @app.command()
-    @user_errors
-    def info(
-        store: Annotated[str, typer.Argument(help="Store path or URL")],
-        as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
-    ) -> None:
-        """Shards, frames per source kind, labeled frames, size on disk."""
-        from depthkit.store import open_store
-        from depthkit.store.summary import summarize
 
-        summary = summarize(open_store(store))
-        if as_json:
-            say(json.dumps(summary, indent=2))
-            return
-        say(
-            f"{summary['path']}: {summary['format']} v{summary['version']}, "
-            f"{summary['height']}x{summary['width']}, max depth {summary['max_depth_m']} m"
-        )
-        say(f"  {summary['shards']} shards, {summary['frames']} frames, {summary['labeled_frames']} labeled")
-        for kind, k in sorted(summary["kinds"].items()):
-            say(f"  {kind:10s} {k['shards']:5d} shards {k['frames']:8d} frames {k['labeled_frames']:8d} labeled")
-        mb = summary["bytes_on_disk"] / 1e6
-        ratio = summary["compression_ratio"]
-        say(f"  {mb:.1f} MB on disk, " + (f"compression x{ratio}" if ratio is not None else "no frames stored yet"))
-        for p in summary["parked"]:
-            if p["state"] == "missing":
-                say(
-                    f"  {p['shard']} is missing: a --replace was killed after parking it in .staging; "
-                    "the next write (or 'depthkit check --repair') reinstates it"
-                )
-        if summary["stale_staging"]:
+def info(
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
+) -> None:
+    """Shards, frames per source kind, labeled frames, size on disk."""
+    from depthkit.store import open_store
+    from depthkit.store.summary import summarize
+
+    summary = summarize(open_store(store))
+    if as_json:
+        say(json.dumps(summary, indent=2))
+        return
+    say(
+        f"{summary['path']}: {summary['format']} v{summary['version']}, "
+        f"{summary['height']}x{summary['width']}, max depth {summary['max_depth_m']} m"
+    )
+    say(f"  {summary['shards']} shards, {summary['frames']} frames, {summary['labeled_frames']} labeled")
+    for kind, k in sorted(summary["kinds"].items()):
+        say(f"  {kind:10s} {k['shards']:5d} shards {k['frames']:8d} frames {k['labeled_frames']:8d} labeled")
+    mb = summary["bytes_on_disk"] / 1e6
+    ratio = summary["compression_ratio"]
+    say(f"  {mb:.1f} MB on disk, " + (f"compression x{ratio}" if ratio is not None else "no frames stored yet"))
+    for p in summary["parked"]:
+        if p["state"] == "missing":
             say(
-                f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
-                "safe to delete when no ingest runs)"
+                f"  {p['shard']} is missing: a --replace was killed after parking it in .staging; "
+                "the next write (or 'depthkit check --repair') reinstates it"
             )
+    if summary["stale_staging"]:
+        say(
+            f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
+            "safe to delete when no ingest runs)"
+        )
 
-    @app.command()
-    @user_errors
-    def check(
-        store: Annotated[str, typer.Argument(help="Store path or URL")],
-        deep: Annotated[bool, typer.Option(help="Decode and checksum every chunk of every frame")] = False,
-        repair: Annotated[bool, typer.Option(help="Reinstate shards parked by a killed --replace")] = False,
-        workers: Annotated[int, typer.Option(min=1, help="Threads decoding with --deep")] = 2,
-    ) -> None:
-        """Verify every shard against the format; exit 1 when anything is wrong."""
-        from depthkit.store.check import check_store
 
-        report = check_store(store, deep=deep, repair=repair, workers=workers)
-        say(report.table())
-        if not report.ok:
-            raise typer.Exit(code=1)
+def check(
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
+    deep: Annotated[bool, typer.Option(help="Decode and checksum every chunk of every frame")] = False,
+    repair: Annotated[bool, typer.Option(help="Reinstate shards parked by a killed --replace")] = False,
+    workers: Annotated[int, typer.Option(min=1, help="Threads decoding with --deep")] = 2,
+) -> None:
+    """Verify every shard against the format; exit 1 when anything is wrong."""
+    from depthkit.store.check import check_store
 
-    @app.command()
-    @user_errors
-    def migrate(store: Annotated[str, typer.Argument(help="Store path")]) -> None:
-        """Upgrade a store to the current format version."""
-        from depthkit.store.migrate import migrate as run_migrations
+    report = check_store(store, deep=deep, repair=repair, workers=workers)
+    say(report.table())
+    if not report.ok:
+        raise typer.Exit(code=1)
 
-        passed = run_migrations(store)
-        say(f"{store}: migrated from version {passed[0]}" if passed else f"{store}: already at the current version")
 
-    @app.command()
-    @user_errors
-    def preview(
-        store: Annotated[str, typer.Argument(help="Store path or URL")],
-        out: Annotated[Path, typer.Argument(help="PNG file to write")],
-        n: Annotated[int, typer.Option(help="Number of frames")] = 16,
-        shard: Annotated[str | None, typer.Option(help="Only this shard")] = None,
-    ) -> None:
-        """Contact sheet of depth, valid mask and instances (thin ones highlighted)."""
-        from depthkit.preview import preview as write_preview  # cv2, scipy: only here
-        from depthkit.store import open_store
+def migrate(store: Annotated[str, typer.Argument(help="Store path")]) -> None:
+    """Upgrade a store to the current format version."""
+    from depthkit.store.migrate import migrate as run_migrations
 
-        path = write_preview(open_store(store), out, n=n, shard_id=shard)
-        say(f"wrote {path}")
+    passed = run_migrations(store)
+    say(f"{store}: migrated from version {passed[0]}" if passed else f"{store}: already at the current version")
+
+
+def preview(
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
+    out: Annotated[Path, typer.Argument(help="PNG file to write")],
+    n: Annotated[int, typer.Option(help="Number of frames")] = 16,
+    shard: Annotated[str | None, typer.Option(help="Only this shard")] = None,
+) -> None:
+    """Contact sheet of depth, valid mask and instances (thin ones highlighted)."""
+    from depthkit.preview import preview as write_preview  # cv2, scipy: only here
+    from depthkit.store import open_store
+
+    path = write_preview(open_store(store), out, n=n, shard_id=shard)
+    say(f"wrote {path}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``init``, ``info``, ``check``, ``migrate`` and ``preview`` to `app`."""
+    add_command(app, "init", init)
+    add_command(app, "info", info)
+    add_command(app, "check", check)
+    add_command(app, "migrate", migrate)
+    add_command(app, "preview", preview)

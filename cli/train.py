@@ -7,16 +7,11 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.common import is_side, say, user_errors
+from cli.common import add_command, is_side, say
 
-__all__ = ["eval_app", "register", "train_app"]
-
-train_app = typer.Typer(help="Train models from a store.", no_args_is_help=True)
-eval_app = typer.Typer(help="Evaluate trained models.", no_args_is_help=True)
+__all__ = ["register"]
 
 
-@train_app.command("sevae")
-@user_errors
 def sevae(
     store: Annotated[str, typer.Argument(help="Store path")],
     out: Annotated[Path, typer.Option(help="Run directory (config, metrics, pictures, checkpoints)")],
@@ -64,8 +59,6 @@ def sevae(
     say(f"checkpoint: {result.checkpoint}")
 
 
-@eval_app.command("recon")
-@user_errors
 def recon(
     store: Annotated[str, typer.Argument(help="Store path")],
     checkpoint: Annotated[list[Path] | None, typer.Option(help="A model checkpoint (repeatable)")] = None,
@@ -107,36 +100,36 @@ def recon(
         say(f"wrote {f}")
 
 
+def encode(
+    store: Annotated[str, typer.Argument(help="Store path (local, writable)")],
+    checkpoint: Annotated[Path, typer.Option(help="seVAE checkpoint")],
+    batch: Annotated[int, typer.Option(help="Frames per forward pass")] = 64,
+    precision: Annotated[str, typer.Option(help="auto | fp32 | bf16 autocast")] = "auto",
+) -> None:
+    """Write each frame's latent mean mu into the store (array 'latent_mu', per shard, atomically)."""
+    from depthkit.models.latents import encode_store
+
+    for shard_id, n in encode_store(store, checkpoint, batch=batch, precision=precision):
+        say(f"{shard_id}: {n} latents")
+
+
+def export_model(
+    checkpoint: Annotated[Path, typer.Argument(help="seVAE or CPN checkpoint")],
+    out: Annotated[Path, typer.Argument(help="ONNX file to write (encoder: depth -> mu; CPN: -> probabilities)")],
+    torchscript: Annotated[bool, typer.Option("--torchscript", help="Also write OUT.pt (TorchScript)")] = False,
+) -> None:
+    """Export the seVAE encoder or the CPN to ONNX and check it against PyTorch on random input."""
+    from depthkit.models.export import export_model as export
+
+    report = export(checkpoint, out, torchscript=torchscript)
+    say(f"wrote {report.onnx} (max |onnx - torch| = {report.max_abs_diff:.2e})")
+    if report.torchscript is not None:
+        say(f"wrote {report.torchscript}")
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``train``, ``eval``, ``encode`` and ``export-model`` to `app`."""
-    app.add_typer(train_app, name="train")
-    app.add_typer(eval_app, name="eval")
-
-    @app.command("encode")
-    @user_errors
-    def encode(
-        store: Annotated[str, typer.Argument(help="Store path (local, writable)")],
-        checkpoint: Annotated[Path, typer.Option(help="seVAE checkpoint")],
-        batch: Annotated[int, typer.Option(help="Frames per forward pass")] = 64,
-        precision: Annotated[str, typer.Option(help="auto | fp32 | bf16 autocast")] = "auto",
-    ) -> None:
-        """Write each frame's latent mean mu into the store (array 'latent_mu', per shard, atomically)."""
-        from depthkit.models.encode import encode_store
-
-        for shard_id, n in encode_store(store, checkpoint, batch=batch, precision=precision):
-            say(f"{shard_id}: {n} latents")
-
-    @app.command("export-model")
-    @user_errors
-    def export_model(
-        checkpoint: Annotated[Path, typer.Argument(help="seVAE or CPN checkpoint")],
-        out: Annotated[Path, typer.Argument(help="ONNX file to write (encoder: depth -> mu; CPN: -> probabilities)")],
-        torchscript: Annotated[bool, typer.Option("--torchscript", help="Also write OUT.pt (TorchScript)")] = False,
-    ) -> None:
-        """Export the seVAE encoder or the CPN to ONNX and check it against PyTorch on random input."""
-        from depthkit.models.export import export_model as export
-
-        report = export(checkpoint, out, torchscript=torchscript)
-        say(f"wrote {report.onnx} (max |onnx - torch| = {report.max_abs_diff:.2e})")
-        if report.torchscript is not None:
-            say(f"wrote {report.torchscript}")
+    """Add ``train sevae``, ``eval recon``, ``encode`` and ``export-model`` to `app`."""
+    add_command(app, "train sevae", sevae)
+    add_command(app, "eval recon", recon)
+    add_command(app, "encode", encode)
+    add_command(app, "export-model", export_model)

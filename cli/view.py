@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import say, user_errors
+from cli.common import add_command, say
 
 __all__ = ["register"]
 
@@ -53,4 +53,5 @@ def view(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("view")(user_errors(view))
+    """Add ``view`` to `app`."""
+    add_command(app, "view", view)

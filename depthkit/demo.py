@@ -44,15 +44,16 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     from depthkit.episodes.collect import CollectConfig, collect_episodes
     from depthkit.episodes.plot import plot_episode
     from depthkit.eval import evaluate_recon
-    from depthkit.geometry import Intrinsics
-    from depthkit.ingest.nyu import ingest_nyu, write_demo_mat
-    from depthkit.ingest.ros import ingest_many, write_demo_recording
+    from depthkit.ingest.nyu import ingest_nyu
+    from depthkit.ingest.ros import ingest_many
     from depthkit.ingest.sim import ingest_sim
     from depthkit.label.auto import label_auto, propose
     from depthkit.navigation.evaluate import Method, evaluate_nav
-    from depthkit.navigation.policy import PolicyConfig, planner_policy_factory
+    from depthkit.navigation.policy import PolicyConfig, make_planner_policy
     from depthkit.navigation.run import NavConfig
     from depthkit.preview import preview
+    from depthkit.samples.nyu import write_demo_mat
+    from depthkit.samples.ros import write_demo_recording
     from depthkit.store import create_store
     from depthkit.store.summary import summarize
     from depthkit.train import SeVAEConfig, train_sevae
@@ -127,10 +128,7 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
         alternatives=4,
         policy=policy.describe(),
     )
-    fx = Intrinsics.from_fov(episodes.meta.width, episodes.meta.height, collect_cfg.hfov_deg).fx
-    collect_episodes(
-        episodes, collect_cfg, policy=planner_policy_factory(policy, collect_cfg, episodes.meta.max_depth_m, fx)
-    )
+    collect_episodes(episodes, collect_cfg, policy=make_planner_policy(policy, collect_cfg, episodes))
     build_datapoints(episodes, flip=True, balance_ratio=0.3)
     stats = episode_stats(episodes)
     say(f"    {stats['episodes']} episodes, {stats['steps']} steps, collision rate {stats['collision_rate']:.0%}")

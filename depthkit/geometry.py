@@ -86,18 +86,47 @@ def _centres(n_src: int, n_out: int) -> np.ndarray:
     return np.minimum(np.floor((np.arange(n_out) + 0.5) * (n_src / n_out)).astype(np.intp), n_src - 1)
 
 
+def _min_footprints(a: np.ndarray, n_out: int, axis: int) -> np.ndarray:
+    """Minimum over the footprints of `_bounds` along `axis` (as ``minimum.reduceat``, faster).
+
+    The one thin-preserving kernel: `fit_frame` runs it on packed (depth, index) keys,
+    `fit_depth` on raw sensor values. Footprints are short when shrinking, so one strided
+    minimum per footprint offset beats ``reduceat``'s per-segment loop by an order of magnitude.
+    """
+    n = a.shape[axis]
+    starts = _bounds(n, n_out)
+    sizes = np.diff(np.append(starts, n))
+    view = a if axis == 0 else a.T
+    out = view[starts]
+    for j in range(1, int(sizes.max())):
+        longer = np.flatnonzero(sizes > j)
+        out[longer] = np.minimum(out[longer], view[starts[longer] + j])
+    return out if axis == 0 else np.ascontiguousarray(out.T)
+
+
+def _nearest_grid(h: int, w: int, out_h: int, out_w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Source row and column of each output pixel's footprint centre (``resample="nearest"``)."""
+    return np.meshgrid(_centres(h, out_h), _centres(w, out_w), indexing="ij")
+
+
+def _footprint_min(keys: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+    """Per output pixel, the smallest key of its source footprint (nearest pixel when enlarging)."""
+    h, w = keys.shape
+    keys = _min_footprints(keys, out_h, axis=0) if out_h <= h else keys[_centres(h, out_h)]
+    return _min_footprints(keys, out_w, axis=1) if out_w <= w else keys[:, _centres(w, out_w)]
+
+
 def _argmin_depth(depth: np.ndarray, out_h: int, out_w: int) -> tuple[np.ndarray, np.ndarray]:
     """Flat source index and depth of the closest valid pixel per output footprint.
 
     Keys pack the float32 depth bits (which order like the values for non-negative floats)
-    above the flat source index, so one ``minimum.reduceat`` per axis finds the argmin.
+    above the flat source index, so the footprint minimum per axis finds the argmin.
     """
     h, w = depth.shape
     d = np.where(depth > 0, depth, np.inf).astype(np.float32)
     keys = d.view(np.uint32).astype(np.uint64) << np.uint64(32)
     keys |= np.arange(h * w, dtype=np.uint64).reshape(h, w)
-    keys = np.minimum.reduceat(keys, _bounds(h, out_h), axis=0) if out_h <= h else keys[_centres(h, out_h)]
-    keys = np.minimum.reduceat(keys, _bounds(w, out_w), axis=1) if out_w <= w else keys[:, _centres(w, out_w)]
+    keys = _footprint_min(keys, out_h, out_w)
     index = (keys & np.uint64(0xFFFFFFFF)).astype(np.intp)
     best = (keys >> np.uint64(32)).astype(np.uint32).view(np.float32)
     return index, best
@@ -132,7 +161,7 @@ def fit_frame(
         out_depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
         rows, cols = np.divmod(index, w)
     elif resample == "nearest":
-        rows, cols = np.meshgrid(_centres(h, out_h), _centres(w, out_w), indexing="ij")
+        rows, cols = _nearest_grid(h, w, out_h, out_w)
         out_depth = depth[rows, cols]
     else:
         raise ValueError(f"unknown resampling {resample!r}")
@@ -148,23 +177,6 @@ def fit_frame(
         color=out_color,
         intrinsics=fit_intrinsics(intrinsics, (src_h, src_w), out_hw, fit),
     )
-
-
-def _min_footprints(a: np.ndarray, n_out: int, axis: int) -> np.ndarray:
-    """Minimum over the footprints of `_bounds` along `axis` (as ``minimum.reduceat``, faster).
-
-    Footprints are short when shrinking, so one strided minimum per footprint offset beats
-    ``reduceat``'s per-segment loop by an order of magnitude.
-    """
-    n = a.shape[axis]
-    starts = _bounds(n, n_out)
-    sizes = np.diff(np.append(starts, n))
-    view = a if axis == 0 else a.T
-    out = view[starts]
-    for j in range(1, int(sizes.max())):
-        longer = np.flatnonzero(sizes > j)
-        out[longer] = np.minimum(out[longer], view[starts[longer] + j])
-    return out if axis == 0 else np.ascontiguousarray(out.T)
 
 
 def fit_depth(depth: np.ndarray, out_hw: tuple[int, int], *, fit: Fit = "crop") -> np.ndarray:
@@ -185,18 +197,20 @@ def fit_depth(depth: np.ndarray, out_hw: tuple[int, int], *, fit: Fit = "crop") 
     else:
         with np.errstate(invalid="ignore"):
             keys = np.where(np.isfinite(crop) & (crop > 0), crop, np.inf).astype(crop.dtype)
-    keys = _min_footprints(keys, out_h, axis=0) if out_h <= h else keys[_centres(h, out_h)]
-    keys = _min_footprints(keys, out_w, axis=1) if out_w <= w else keys[:, _centres(w, out_w)]
+    keys = _footprint_min(keys, out_h, out_w)
     if np.issubdtype(keys.dtype, np.unsignedinteger):
         return keys + keys.dtype.type(1)
     return np.where(np.isfinite(keys), keys, 0).astype(keys.dtype)
 
 
 def fit_image(image: np.ndarray, out_hw: tuple[int, int], *, fit: Fit = "crop") -> np.ndarray:
-    """An (H, W[, C]) image cropped/scaled to `out_hw` by the crop box of `fit_frame`, nearest pixel."""
+    """An (H, W[, C]) image without depth of its own (colour of another camera) fitted to `out_hw`.
+
+    `fit_frame`'s crop box and its ``resample="nearest"`` rule: with no depth to choose a
+    pixel by, each output pixel takes its footprint's centre.
+    """
     src_h, src_w = image.shape[:2]
     out_h, out_w = out_hw
     y0, x0, h, w = _crop_box(src_h, src_w, out_h, out_w, fit)
-    rows = _centres(h, out_h) + y0
-    cols = _centres(w, out_w) + x0
-    return image[rows[:, None], cols[None, :]]
+    rows, cols = _nearest_grid(h, w, out_h, out_w)
+    return image[y0 + rows, x0 + cols]

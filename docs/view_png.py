@@ -17,7 +17,7 @@ import numpy as np
 
 from depthkit import viz
 from depthkit.ingest.sim import ingest_sim
-from depthkit.label.weights import WeightConfig, shard_thin_ids, shard_weights
+from depthkit.label.weights import WeightConfig, shard_weights, thin_instance_ids
 from depthkit.store import open_store
 from depthkit.view.store import heat_scale, weight_heat
 
@@ -34,7 +34,7 @@ def picture(path: Path, out: Path) -> None:
     store = open_store(path)
     shard = store.shard(store.shard_ids()[0])
     arrays = shard.read(["depth", "valid", "instances"])
-    thin = shard_thin_ids(shard, 0, shard.n_frames)
+    thin = thin_instance_ids(shard.objects(), 0, shard.n_frames, include_proposals=False)
     nu = shard_weights(shard)
     picks = np.argsort([-(nu[i] > 1).sum() for i in range(shard.n_frames)], kind="stable")[:3]
     rows = []

@@ -5,7 +5,7 @@
 #   SIZE=tiny examples/gpu_paper.sh [WORK_DIR]  # the same steps at a toy size (135x240), CPU: a few minutes
 #
 # Knobs (environment): SIZE=full|tiny, JOBS (parallel CPU processes, default: the core count),
-# PRECISION (auto|fp32|bf16; auto is bf16 on a GPU with bf16), PYTHON (for bench/nav_table.py).
+# PRECISION (auto|fp32|bf16; auto is bf16 on a GPU with bf16), PYTHON (for experiments/nav_table.py).
 #
 # Table I: the seVAE, the vanilla VAE and the FFT baseline, trained for the same budget on
 # simulated frames of the three presets with sensor noise (rendered here, offscreen EGL), and
@@ -134,6 +134,6 @@ echo "## Table I: reconstruction MSE (${HEIGHT}x${WIDTH}, validation side)"
 cat "$WORK/table1/recon.md"
 echo
 echo "## Table II: closed-loop success ($RUNS runs per preset per method)"
-"$PYTHON" "$ROOT/bench/nav_table.py" "$WORK/table2" "$WORK/nav-cpn" "$WORK/nav-e2e" "$WORK/nav-blind"
+"$PYTHON" "$ROOT/experiments/nav_table.py" "$WORK/table2" "$WORK/nav-cpn" "$WORK/nav-e2e" "$WORK/nav-blind"
 echo "paper (20 runs each): seVAE-CPN 95/80/60 %, end-to-end 95/75/45 % (sparse/medium/dense)"
 echo "total $((SECONDS - T0)) s in $WORK"

@@ -6,7 +6,7 @@
 # Table I: seVAE vs vanilla VAE vs FFT reconstruction (whole image and thin obstacles).
 # Table II: closed-loop success of seVAE + CPN vs the end-to-end baseline in sparse,
 # medium and dense worlds. Defaults are sized for one GPU machine; divide the counts for a
-# CPU run (bench/table1.py and bench/table2.py are the small CPU versions).
+# CPU run (experiments/table1.py and experiments/table2.py are the small CPU versions).
 set -euo pipefail
 WORK=${1:-paper}
 NYU=${2:-}

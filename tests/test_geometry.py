@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from depthkit.geometry import Intrinsics, fit_frame, fit_intrinsics
+from depthkit.geometry import Fit, Intrinsics, fit_depth, fit_frame, fit_image, fit_intrinsics
 
 
 def project(intr: Intrinsics, x: float, y: float, z: float) -> tuple[float, float]:
@@ -70,3 +70,25 @@ def test_color_follows_chosen_pixel_and_upscaling_works(rng) -> None:
             assert (f.color[y, x] == color[2 * y + r, 2 * x + c]).all()
     up = fit_frame(depth, Intrinsics(5, 5, 3.5, 2.5), (12, 16), fit="stretch")
     assert up.depth_m.shape == (12, 16) and (up.depth_m[::2, ::2] == depth).all()
+
+
+@pytest.mark.parametrize(
+    ("src", "out", "fit"),
+    [((480, 848), (270, 480), "crop"), ((480, 640), (270, 480), "stretch"), ((9, 7), (20, 30), "stretch")],
+)
+def test_raw_depth_and_colour_paths_follow_fit_frame(src: tuple[int, int], out: tuple[int, int], fit: Fit) -> None:
+    """`fit_depth` (raw sensor units) keeps `fit_frame`'s depth; `fit_image` is its nearest rule."""
+    rng = np.random.default_rng(3)
+    raw = rng.integers(0, 5000, src, dtype=np.uint16)
+    raw[rng.random(src) < 0.2] = 0  # holes
+    raw[:, src[1] // 3] = 300  # a one-pixel rod
+    intr = Intrinsics(300, 300, src[1] / 2, src[0] / 2)
+    fitted = fit_frame(raw.astype(np.float32) * np.float32(0.001), intr, out, fit=fit)
+    got = fit_depth(raw, out, fit=fit).astype(np.float32) * np.float32(0.001)
+    np.testing.assert_array_equal(got, fitted.depth_m)
+    floats = raw.astype(np.float32)
+    floats[raw == 0] = np.nan
+    np.testing.assert_array_equal(fit_depth(floats, out, fit=fit), fit_frame(floats, intr, out, fit=fit).depth_m)
+    color = rng.integers(0, 255, (*src, 3), dtype=np.uint8)
+    nearest = fit_frame(raw.astype(np.float32), intr, out, color=color, fit=fit, resample="nearest")
+    np.testing.assert_array_equal(fit_image(color, out, fit=fit), nearest.color)

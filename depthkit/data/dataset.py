@@ -24,7 +24,7 @@ from torch.utils.data import Dataset, get_worker_info
 from depthkit.data.errors import DataError
 from depthkit.data.normalize import normalize_depth
 from depthkit.data.splits import Side, load_split
-from depthkit.label.weights import FrameWeigher, WeightConfig, is_proposal
+from depthkit.label.weights import FrameWeigher, WeightConfig, thin_instance_ids
 from depthkit.store import FRAMES_PER_SHARD, open_store
 from depthkit.store.store import Store
 
@@ -88,7 +88,7 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
         ).astype(np.int64)
         self._store: Store | None = None
         self._cache: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
-        self._thin: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._thin: dict[int, list[np.ndarray]] = {}
         self._weigher = FrameWeigher(self.weights)
         self._scratch_depth = np.empty((self.meta.height, self.meta.width), np.uint16)
         self._scratch_inst = np.empty((self.meta.height, self.meta.width), np.uint16)
@@ -121,15 +121,12 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             self._store = open_store(self.path)
         return self._store
 
-    def _thin_rows(self, shard_index: int) -> tuple[np.ndarray, np.ndarray]:
-        """(frame, instance) of the shard's thin objects, read once per shard and process."""
+    def _thin_ids(self, shard_index: int) -> list[np.ndarray]:
+        """Per frame of a shard, its thin instance ids; read once per shard and process."""
         hit = self._thin.get(shard_index)
         if hit is None:
-            obj = self._open().shard(self.shard_ids[shard_index]).objects()
-            is_thin = obj["thin"].astype(bool)
-            if self.include_proposals:
-                is_thin |= is_proposal(obj["label"])
-            hit = obj["frame"][is_thin].astype(np.int64), obj["instance"][is_thin].astype(np.int64)
+            shard = self._open().shard(self.shard_ids[shard_index])
+            hit = thin_instance_ids(shard.objects(), 0, shard.n_frames, include_proposals=self.include_proposals)
             self._thin[shard_index] = hit
         return hit
 
@@ -141,15 +138,12 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
             return hit
         shard = self._open().shard(self.shard_ids[shard_index])
         start = block * FRAMES_PER_SHARD
-        frames, ids = self._thin_rows(shard_index)
-        here = (frames >= start) & (frames < start + FRAMES_PER_SHARD)
+        thin = self._thin_ids(shard_index)[start : start + FRAMES_PER_SHARD]
         # the format guarantees depth == 0 exactly where a pixel is invalid, so the valid
         # mask comes from depth; instance maps are decoded only when something needs them
-        names = ["depth", "instances"] if here.any() or self.with_instances else ["depth"]
+        names = ["depth", "instances"] if any(t.size for t in thin) or self.with_instances else ["depth"]
         entry: dict[str, Any] = shard.read_encoded_block(names, block)
-        n = len(entry["depth"])
-        thin = [np.unique(ids[here & (frames == start + j)]) for j in range(n)]
-        entry["thin"] = [t[t > 0] for t in thin]
+        entry["thin"] = thin[: len(entry["depth"])]
         self._cache[key] = entry
         while len(self._cache) > self.cache_blocks:
             self._cache.popitem(last=False)

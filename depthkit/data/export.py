@@ -24,7 +24,7 @@ from zarr.codecs import ZstdCodec
 from depthkit import __version__
 from depthkit.data.errors import DataError
 from depthkit.data.splits import Side, load_split
-from depthkit.label.weights import WeightConfig, thin_weights
+from depthkit.label.weights import WeightConfig, thin_instance_ids, thin_weights
 from depthkit.progress import make_progress
 from depthkit.store import FRAMES_PER_SHARD
 from depthkit.store.schema import validate
@@ -37,7 +37,14 @@ DepthDtype = Literal["uint16", "float32"]
 
 
 def _attrs(
-    store: Store, split: str, side: Side, depth_dtype: DepthDtype, shard_ids: list[str], cfg: WeightConfig, n: int
+    store: Store,
+    split: str,
+    side: Side,
+    depth_dtype: DepthDtype,
+    shard_ids: list[str],
+    cfg: WeightConfig,
+    n: int,
+    proposals: bool,
 ) -> dict[str, Any]:
     m = store.meta
     return {
@@ -55,7 +62,13 @@ def _attrs(
         "depth_unit_m": m.depth_unit_m if depth_dtype == "uint16" else 1.0,
         "max_depth_m": m.max_depth_m,
         "shards": shard_ids,
-        "weighting": {"w_const": cfg.w_const, "nu_min": cfg.nu_min, "p_min": cfg.p_min, "per": "image-instance"},
+        "weighting": {
+            "w_const": cfg.w_const,
+            "nu_min": cfg.nu_min,
+            "p_min": cfg.p_min,
+            "per": "image-instance",
+            "proposals": proposals,  # machine-proposed thin objects weighed as thin
+        },
     }
 
 
@@ -68,9 +81,13 @@ def export_split(
     format: Format = "hdf5",
     depth_dtype: DepthDtype = "uint16",
     weights: WeightConfig | None = None,
+    include_proposals: bool = False,
     overwrite: bool = False,
 ) -> Path:
-    """Write one side of a split to `out`; returns the path written."""
+    """Write one side of a split to `out`; returns the path written.
+
+    Machine-proposed thin objects weigh as thin only with `include_proposals`, as in the loaders.
+    """
     out = Path(out)
     if format not in ("hdf5", "zarr"):
         raise DataError(f"{out}: unknown export format {format!r} (hdf5 or zarr)")
@@ -85,7 +102,7 @@ def export_split(
         raise DataError(f"{store.path}: split {split!r} has no {side} frames")
     h, w = store.meta.height, store.meta.width
     shard_ids = [sid for sid, _ in sel]
-    attrs = _attrs(store, split, side, depth_dtype, shard_ids, cfg, n)
+    attrs = _attrs(store, split, side, depth_dtype, shard_ids, cfg, n, include_proposals)
     validate(attrs, "export.schema.json", None, str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
@@ -97,8 +114,7 @@ def export_split(
             task = progress.add_task(f"export {side}", total=n, rate="")
             for k, (sid, frames) in enumerate(sel):
                 shard = store.shard(sid)
-                obj = shard.objects()
-                thin_sel = obj["thin"].astype(bool)
+                thin_ids = thin_instance_ids(shard.objects(), 0, shard.n_frames, include_proposals=include_proposals)
                 intr = shard.intrinsics
                 for b in np.unique(frames // FRAMES_PER_SHARD):
                     blk = shard.read_block(["depth", "valid", "instances"], int(b))
@@ -106,7 +122,7 @@ def export_split(
                     picks = frames[(frames >= base) & (frames < base + len(blk["depth"]))]
                     local = picks - base
                     inst = blk["instances"][local]
-                    thin = [obj["instance"][thin_sel & (obj["frame"] == f)] for f in picks]
+                    thin = [thin_ids[f] for f in picks]
                     weight = thin_weights(inst, thin, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
                     depth = blk["depth"][local]
                     if depth_dtype == "float32":

@@ -28,7 +28,6 @@ from depthkit.store.store import Shard, Store, utc_now
 __all__ = ["Side", "Split", "load_split", "make_split", "split_names", "split_table"]
 
 Side = Literal["train", "val"]
-SPLITS = "splits"
 
 
 def _unit_hash(*parts: object) -> float:
@@ -160,9 +159,9 @@ def make_split(
         sequences.update(_balance(free, sizes, strata, val, seed))
     split = Split(name=name, val=val, seed=seed, by=by, sequences=sequences)
     attrs = split.to_attrs()
-    validate(attrs, "store.schema.json", "split", f"{store.path}/{SPLITS}/{name}")
+    validate(attrs, "store.schema.json", "split", f"{store.path}/{fmt.SPLITS}/{name}")
     root = store.group
-    splits = root.require_group(SPLITS)
+    splits = root.require_group(fmt.SPLITS)
     splits.create_group(name, overwrite=True, attributes={fmt.ATTRS_KEY: attrs})
     return split
 
@@ -170,9 +169,9 @@ def make_split(
 def split_names(store: Store) -> list[str]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # .staging is not a zarr node
-        if SPLITS not in set(store.group.group_keys()):
+        if fmt.SPLITS not in set(store.group.group_keys()):
             return []
-    grp = store.group[SPLITS]
+    grp = store.group[fmt.SPLITS]
     assert isinstance(grp, zarr.Group)
     return sorted(grp.group_keys())
 
@@ -181,9 +180,9 @@ def load_split(store: Store, name: str) -> Split:
     if name not in split_names(store):
         known = ", ".join(split_names(store)) or "none; run 'depthkit split STORE'"
         raise DataError(f"{store.path}: no split {name!r} (known: {known})")
-    grp = store.group[f"{SPLITS}/{name}"]
+    grp = store.group[f"{fmt.SPLITS}/{name}"]
     attrs = dict(cast(dict[str, Any], grp.attrs.get(fmt.ATTRS_KEY, {})))
-    validate(attrs, "store.schema.json", "split", f"{store.path}/{SPLITS}/{name}")
+    validate(attrs, "store.schema.json", "split", f"{store.path}/{fmt.SPLITS}/{name}")
     return Split(
         name=attrs["name"],
         val=float(attrs["val"]),

@@ -8,7 +8,6 @@ complete or absent, and a killed rebuild leaves the old set or the new one.
 
 from __future__ import annotations
 
-import uuid
 import warnings
 from typing import Any, cast
 
@@ -28,8 +27,8 @@ from depthkit.episodes.datapoints import (
 )
 from depthkit.episodes.errors import EpisodeError
 from depthkit.store import format as fmt
+from depthkit.store.staging import publish, staging_dir
 from depthkit.store.store import Store, utc_now
-from depthkit.store.writer import publish
 
 __all__ = ["EPISODE_VERSION", "build_datapoints", "datapoint_names", "episode_stats", "load_datapoints"]
 
@@ -147,9 +146,7 @@ def _write(store: Store, name: str, dp: Datapoints, attrs: dict[str, Any]) -> No
         "depthkit_version": __version__,
         "version": EPISODE_VERSION,
     }
-    base = store.local_path
-    staging = base / fmt.STAGING / f"datapoints-{name}.{uuid.uuid4().hex[:12]}"
-    staging.parent.mkdir(parents=True, exist_ok=True)
+    staging = staging_dir(store, name, "datapoints")
     grp = zarr.open_group(str(staging), mode="w-")
     for f in FIELDS:
         values = getattr(dp, f)

@@ -25,18 +25,20 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.episodes.dynamics import Robot, RobotConfig, RobotState, Timing
 from depthkit.episodes.errors import EpisodeError
-from depthkit.episodes.primitives import from_reference, sample_primitive, to_reference
 from depthkit.geometry import Intrinsics
-from depthkit.ingest.common import config_sha256, shard_id_for
 from depthkit.progress import make_progress
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.render import Renderer
 from depthkit.sim.world import PRESETS, World, generate_world, preset_config
 from depthkit.store import ShardWriter, Source
 from depthkit.store import format as fmt
+from depthkit.store.ids import config_sha256, shard_id_for
 from depthkit.store.store import Store
+from depthkit.vehicle.camera import HFOV_DEG, camera_intrinsics
+from depthkit.vehicle.collision import collides, fly_step
+from depthkit.vehicle.dynamics import Robot, RobotConfig, RobotState, Timing
+from depthkit.vehicle.primitives import from_reference, random_reference, to_reference
 
 __all__ = [
     "CollectConfig",
@@ -45,9 +47,7 @@ __all__ = [
     "PolicyFactory",
     "alternatives",
     "collect_episodes",
-    "collides",
     "fly_episode",
-    "step_collision",
 ]
 
 # policy(step, state, depth just rendered) -> the action to fly (vehicle frame)
@@ -68,7 +68,7 @@ class CollectConfig:
     ceiling_m: float | None = None
     timing: Timing = field(default_factory=Timing)
     robot: RobotConfig = field(default_factory=RobotConfig)
-    hfov_deg: float = 87.0
+    hfov_deg: float = HFOV_DEG
     heading_deg: float = 180.0  # start yaw uniform in ±heading_deg around +x
     alternatives: int = 0  # counterfactual primitives recorded per step
     policy: str = "random"  # what chose the actions: "random" primitives or a described policy
@@ -88,6 +88,10 @@ class CollectConfig:
         d["flight_height_m"] = list(self.flight_height_m)
         return d
 
+    def intrinsics(self, width: int, height: int) -> Intrinsics:
+        """The camera episodes are rendered with, at the store's `width` x `height`."""
+        return camera_intrinsics(width, height, self.hfov_deg)
+
 
 @dataclass
 class EpisodeRecord:
@@ -104,30 +108,6 @@ class EpisodeRecord:
 
     def __len__(self) -> int:
         return len(self.actions)
-
-
-def collides(world: World, positions: np.ndarray, radius: float, ceiling_m: float | None = None) -> np.ndarray:
-    """Whether a sphere of `radius` at each position touches the world (ground and ceiling count)."""
-    pts = np.atleast_2d(positions)
-    hit = world.signed_distance(pts, limit=radius + 0.1) <= radius
-    hit |= pts[:, 2] <= radius
-    if ceiling_m is not None:
-        hit |= pts[:, 2] >= ceiling_m - radius
-    return hit
-
-
-def step_collision(
-    world: World, positions: np.ndarray, substeps_per_frame: int, radius: float, ceiling_m: float | None = None
-) -> np.ndarray | None:
-    """Where one action step's path (its substep positions, (n, 3)) first hits the world, or None.
-
-    The path is checked at the first substep of every camera frame and at its last substep,
-    the same points in collection and in flight, so a crash at the end of a step is not
-    found only one step later by one and not at all by the other.
-    """
-    pts = np.concatenate([positions[::substeps_per_frame], positions[-1:]])
-    hit = collides(world, pts, radius, ceiling_m)
-    return pts[int(np.argmax(hit))].copy() if hit.any() else None
 
 
 def _start_state(world: World, cfg: CollectConfig, rng: np.random.Generator) -> RobotState:
@@ -165,11 +145,10 @@ def fly_episode(
         if policy is not None:
             reference = to_reference(np.asarray(policy(step, state, depth), np.float32), state.yaw)
         elif step % t.horizon == 0:  # a new primitive, held in the world frame for T steps
-            reference = to_reference(sample_primitive(rng, t.v_max, state.pitch, cfg.hfov_deg), state.yaw)
+            reference = random_reference(rng, t.v_max, state, cfg.hfov_deg)
         action = from_reference(reference, state.yaw)
-        path = robot.act(state, action)
-        positions = np.stack([s.position for s in path])
-        hit = step_collision(world, positions, t.substeps_per_frame, cfg.robot.radius, cfg.ceiling_m) is not None
+        path, hit_at = fly_step(world, robot, state, action, cfg.ceiling_m)
+        hit = hit_at is not None
         rec.states.append(state)
         rec.partial.append(state.partial())
         rec.actions.append(action.copy())
@@ -193,12 +172,7 @@ def alternatives(
 ) -> tuple[np.ndarray, np.ndarray]:
     """`cfg.alternatives` random primitives from `state`: references (K, 4) and first collision steps (K,)."""
     t = cfg.timing
-    refs = np.stack(
-        [
-            to_reference(sample_primitive(rng, t.v_max, state.pitch, cfg.hfov_deg), state.yaw)
-            for _ in range(cfg.alternatives)
-        ]
-    )
+    refs = np.stack([random_reference(rng, t.v_max, state, cfg.hfov_deg) for _ in range(cfg.alternatives)])
     pos = robot.rollout_positions(state, refs, t.horizon)  # (K, T, C, 3)
     hit = np.any(collides(world, pos.reshape(-1, 3), cfg.robot.radius, cfg.ceiling_m).reshape(pos.shape[:3]), axis=-1)
     first = np.where(hit.any(1), hit.argmax(1), t.horizon).astype(np.int16)
@@ -221,7 +195,7 @@ def collect_episodes(
     """
     store.require_writable()
     meta = store.meta
-    intr = Intrinsics.from_fov(meta.width, meta.height, cfg.hfov_deg)
+    intr = cfg.intrinsics(meta.width, meta.height)
     n_worlds = -(-cfg.episodes // cfg.episodes_per_world)
     ids: list[str] = []
     renderer = Renderer(meta.width, meta.height, intr, meta.max_depth_m, backend=backend)

@@ -35,7 +35,7 @@ from typing import Literal
 import numpy as np
 
 from depthkit.episodes.errors import EpisodeError
-from depthkit.episodes.primitives import from_reference, sample_primitive
+from depthkit.vehicle.primitives import from_reference, sample_primitive
 
 __all__ = [
     "PAD_MODES",

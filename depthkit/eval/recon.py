@@ -10,7 +10,7 @@ with depth normalised to [0, 1]:
   images of the group (the scale of the paper's Table I numbers).
 
 Reconstructions come from the latent mean (no sampling). All checkpoints must share one
-input size; frames are resized to it as in training (`depthkit.train.data`).
+input size; frames are resized to it as in training (`depthkit.models.input`).
 """
 
 from __future__ import annotations
@@ -30,10 +30,10 @@ from depthkit.data.splits import Side
 from depthkit.errors import InputError
 from depthkit.label.weights import WeightConfig
 from depthkit.models.fft import fft_baseline
-from depthkit.models.sevae import SeVAE, parse_size
+from depthkit.models.input import batch_to_input
+from depthkit.models.load import load_model
+from depthkit.models.sevae import SeVAE, SeVAEModelConfig, parse_size
 from depthkit.store import open_store
-from depthkit.train.data import resize_batch
-from depthkit.train.sevae import load_model
 from depthkit.viz import colorize_depth, grid, label_tile, outline, save_png
 
 __all__ = ["GROUPS", "REGIONS", "ReconResult", "ReconRow", "evaluate_recon", "group_of"]
@@ -72,10 +72,10 @@ class ReconResult:
         raise KeyError((group, method, region))
 
 
-def _method_names(checkpoints: Sequence[Path], configs: Sequence[object]) -> list[str]:
+def _method_names(checkpoints: Sequence[Path], configs: Sequence[SeVAEModelConfig]) -> list[str]:
     names = []
     for path, cfg in zip(checkpoints, configs, strict=True):
-        kind = "vanilla-VAE" if getattr(cfg, "vanilla", False) else "seVAE"
+        kind = "vanilla-VAE" if cfg.vanilla else "seVAE"
         run = path.parent.name if path.name == "last.pt" else path.stem
         names.append(f"{kind} ({run})")
     if len(set(names)) < len(names):
@@ -130,7 +130,7 @@ def evaluate_recon(
     if not paths and not fft:
         raise InputError("nothing to evaluate: give --checkpoint and/or --fft")
     models: list[SeVAE] = []
-    configs = []
+    configs: list[SeVAEModelConfig] = []
     for p in paths:
         model, cfg = load_model(p)
         models.append(model)
@@ -155,7 +155,7 @@ def evaluate_recon(
     picks: dict[tuple[str, bool], list[dict[str, np.ndarray]]] = defaultdict(list)
     with torch.no_grad():
         for b in loader:
-            x, valid, weight = resize_batch(b["depth"], b["valid"], b["weight"], hw)
+            x, valid, weight = batch_to_input(b, hw, torch.device("cpu"))
             thin = (weight > 1) & valid
             recons = {}
             if fft:

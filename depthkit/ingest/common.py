@@ -1,18 +1,14 @@
-"""What every ingester shares: source hashing, shard naming and the far-depth rule."""
+"""What every ingester shares: the far-depth rule (ids and hashes: `depthkit.store.ids`)."""
 
 from __future__ import annotations
 
-import hashlib
-import json
-import re
-from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
 from depthkit.errors import InputError
 
-__all__ = ["FAR_MODES", "Far", "apply_far", "check_far", "config_sha256", "file_sha256", "shard_id_for"]
+__all__ = ["FAR_MODES", "Far", "apply_far", "check_far"]
 
 Far = Literal["clip", "invalid"]
 FAR_MODES: tuple[Far, ...] = ("clip", "invalid")
@@ -41,28 +37,3 @@ def apply_far(depth_m: np.ndarray, max_depth_m: float, far: Far = "clip") -> np.
     if not beyond.any():
         return depth_m
     return np.where(beyond, np.asarray(max_depth_m, depth_m.dtype), depth_m)
-
-
-def file_sha256(path: str | Path, chunk: int = 1 << 22) -> str:
-    """sha256 of a file's bytes, or of every file under a folder (by relative path)."""
-    p = Path(path)
-    h = hashlib.sha256()
-    files = [p] if p.is_file() else sorted(f for f in p.rglob("*") if f.is_file())
-    for f in files:
-        if p.is_dir():
-            h.update(str(f.relative_to(p)).encode())
-        with open(f, "rb") as fh:
-            while block := fh.read(chunk):
-                h.update(block)
-    return h.hexdigest()
-
-
-def config_sha256(config: dict[str, Any]) -> str:
-    """sha256 of a generating config (canonical JSON)."""
-    return hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-
-
-def shard_id_for(kind: str, name: str, sha256: str) -> str:
-    """A readable, unique shard id: kind, a cleaned name, 10 hex digits of the source hash."""
-    clean = re.sub(r"[^A-Za-z0-9_-]+", "-", name).strip("-")[:48] or "source"
-    return f"{kind}-{clean}-{sha256[:10]}"

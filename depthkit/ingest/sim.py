@@ -21,7 +21,6 @@ import numpy as np
 
 from depthkit.errors import InputError, StoreNotFoundError
 from depthkit.geometry import Intrinsics
-from depthkit.ingest.common import config_sha256, shard_id_for
 from depthkit.ingest.errors import IngestError
 from depthkit.progress import make_progress
 from depthkit.sim.noise import apply_sensor_noise
@@ -30,10 +29,10 @@ from depthkit.sim.render import Renderer
 from depthkit.sim.world import PRESETS, World, WorldConfig, generate_world
 from depthkit.store import ShardWriter, Source, Store, StoreMeta, create_store, open_store
 from depthkit.store import format as fmt
+from depthkit.store.ids import config_sha256, shard_id_for
+from depthkit.vehicle.camera import HFOV_DEG
 
 __all__ = ["HFOV_DEG", "SimSettings", "ingest_sim", "world_configs"]
-
-HFOV_DEG = 87.0  # D455 depth horizontal field of view
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,10 @@ from depthkit.label.weights import (
     FrameWeigher,
     WeightConfig,
     is_proposal,
-    shard_thin_ids,
     shard_weights,
     thin_id_lists,
-    thin_lookup,
+    thin_instance_ids,
+    thin_rows,
     thin_weights,
 )
 from depthkit.label.width import measure_width_m, measure_width_px
@@ -35,10 +35,10 @@ __all__ = [
     "parse_frame_file_name",
     "propose",
     "rewrite_labels",
-    "shard_thin_ids",
     "shard_weights",
     "thin_candidates",
     "thin_id_lists",
-    "thin_lookup",
+    "thin_instance_ids",
+    "thin_rows",
     "thin_weights",
 ]

@@ -11,7 +11,6 @@ every file this module changes is a fresh file in the staging folder.
 from __future__ import annotations
 
 import shutil
-import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -21,10 +20,10 @@ import zarr
 from depthkit.errors import StoreError
 from depthkit.store import format as fmt
 from depthkit.store.blocks import write_block
-from depthkit.store.rewrite import stage_copy
 from depthkit.store.schema import validate
+from depthkit.store.staging import publish, stage_copy, staging_dir
 from depthkit.store.store import Store
-from depthkit.store.writer import FRAME_CODEC, publish, write_objects
+from depthkit.store.writer import FRAME_CODEC, write_objects
 
 __all__ = ["BlockRelabel", "rewrite_labels"]
 
@@ -102,8 +101,7 @@ def rewrite_labels(
         )
     root = store.local_path
     src = root / fmt.SHARDS / shard_id
-    staging = root / fmt.STAGING / f"{shard_id}.relabel.{uuid.uuid4().hex[:12]}"
-    staging.parent.mkdir(parents=True, exist_ok=True)
+    staging = staging_dir(store, shard_id, "relabel")
     replaced = {"objects"} | ({"instances"} if instances is not None else set())
     try:
         stage_copy(src, staging, replaced)

@@ -18,7 +18,7 @@ set stays in cache; that is faster than one pass over a whole batch.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -34,10 +34,10 @@ __all__ = [
     "FrameWeigher",
     "WeightConfig",
     "is_proposal",
-    "shard_thin_ids",
     "shard_weights",
     "thin_id_lists",
-    "thin_lookup",
+    "thin_instance_ids",
+    "thin_rows",
     "thin_weights",
 ]
 
@@ -94,14 +94,6 @@ def thin_id_lists(thin: ThinSpec, n_frames: int, n_ids: int, *, batched: bool) -
             if r.size and r[0] < 0:
                 raise LabelError(f"thin instance ids must be non-negative, got {int(r[0])}")
     return [r[(r > 0) & (r < n_ids)].astype(np.int64) for r in rows]
-
-
-def thin_lookup(thin: ThinSpec, n_frames: int, n_ids: int, *, batched: bool) -> np.ndarray:
-    """The (n_frames, n_ids) boolean table of `thin_id_lists`: is id i of frame b thin."""
-    table = np.zeros((n_frames, n_ids), dtype=bool)
-    for b, ids in enumerate(thin_id_lists(thin, n_frames, n_ids, batched=batched)):
-        table[b, ids] = True
-    return table
 
 
 def thin_weights(
@@ -226,19 +218,34 @@ def shard_weights(
     cfg = config or WeightConfig()
     stop = shard.n_frames if stop is None else stop
     inst = shard.read(["instances"], start, stop)["instances"]
-    thin_ids = shard_thin_ids(shard, start, stop, include_proposals=include_proposals)
+    thin_ids = thin_instance_ids(shard.objects(), start, stop, include_proposals=include_proposals)
     return thin_weights(inst, thin_ids, w_const=cfg.w_const, nu_min=cfg.nu_min, p_min=cfg.p_min)
 
 
-def shard_thin_ids(shard: Shard, start: int, stop: int, *, include_proposals: bool = False) -> list[np.ndarray]:
-    """Thin instance ids of frames [start, stop) of a shard, from its objects table."""
-    obj = shard.objects()
-    frame = obj["frame"].astype(np.int64)
-    is_thin = obj["thin"].astype(bool)
+def thin_rows(objects: Mapping[str, np.ndarray], *, include_proposals: bool) -> np.ndarray:
+    """Per row of an objects table, whether it counts as thin (see `thin_instance_ids`)."""
+    is_thin = np.asarray(objects["thin"], dtype=bool)
     if include_proposals:
-        is_thin = is_thin | is_proposal(obj["label"])
-    sel = (frame >= start) & (frame < stop) & is_thin
-    frame, ids = frame[sel] - start, obj["instance"][sel].astype(np.int64)
-    order = np.argsort(frame, kind="stable")
-    bounds = np.searchsorted(frame[order], np.arange(max(stop - start, 0) + 1))
-    return [ids[order][bounds[i] : bounds[i + 1]] for i in range(max(stop - start, 0))]
+        is_thin = is_thin | is_proposal(np.asarray(objects["label"]))
+    return is_thin
+
+
+def thin_instance_ids(
+    objects: Mapping[str, np.ndarray], start: int, stop: int, *, include_proposals: bool
+) -> list[np.ndarray]:
+    """Per frame of [start, stop), the sorted thin instance ids (int64, > 0) of an objects table.
+
+    The one rule for which instances are thin, shared by weights, loaders and exports:
+    ground-truth thin rows (``thin`` true) always count; machine proposals (label
+    ``proposed``) count only with `include_proposals`.
+    """
+    n = max(stop - start, 0)
+    frame = np.asarray(objects["frame"], dtype=np.int64)
+    is_thin = thin_rows(objects, include_proposals=include_proposals)
+    ids = np.asarray(objects["instance"], dtype=np.int64)
+    sel = (frame >= start) & (frame < stop) & is_thin & (ids > 0)
+    frame, ids = frame[sel] - start, ids[sel]
+    order = np.lexsort((ids, frame))
+    frame, ids = frame[order], ids[order]
+    bounds = np.searchsorted(frame, np.arange(n + 1))
+    return [np.unique(ids[bounds[i] : bounds[i + 1]]) for i in range(n)]

@@ -1,4 +1,5 @@
-"""Learned models: the seVAE (and its vanilla twin) and the FFT compression baseline."""
+"""Learned models (the seVAE and its vanilla twin, the CPN, the FFT baseline) and running them:
+loading (`load`), model input (`input`), stored latents (`latents`), export (`export`)."""
 
 from depthkit.models.fft import fft_baseline, fft_compress
 from depthkit.models.sevae import (

@@ -16,8 +16,8 @@ import torch
 from torch import nn
 
 from depthkit.errors import InputError
+from depthkit.models.load import checkpoint_kind, load_cpn, load_model
 from depthkit.models.sevae import SeVAE
-from depthkit.train.sevae import load_model
 
 __all__ = [
     "CollisionProbabilities",
@@ -76,8 +76,6 @@ class CollisionProbabilities(nn.Module):
 
 def export_cpn(checkpoint: str | Path, out: str | Path, *, atol: float = 1e-4, seed: int = 0) -> ExportReport:
     """Write the ONNX CPN (inputs latent or depth, state, actions; output probabilities) and check it."""
-    from depthkit.train.cpn import load_cpn
-
     model, state = load_cpn(checkpoint)
     net = CollisionProbabilities(model).eval()
     g = torch.Generator().manual_seed(seed)
@@ -119,13 +117,7 @@ def export_cpn(checkpoint: str | Path, out: str | Path, *, atol: float = 1e-4, s
 
 def export_model(checkpoint: str | Path, out: str | Path, *, torchscript: bool = False) -> ExportReport:
     """Export whatever `checkpoint` holds: a seVAE's encoder, or a CPN."""
-    import torch as _torch
-
-    try:
-        fmt = _torch.load(checkpoint, map_location="cpu", weights_only=True).get("format")
-    except Exception:
-        fmt = None
-    if fmt == "depthkit.cpn-checkpoint":
+    if checkpoint_kind(checkpoint) == "cpn":
         return export_cpn(checkpoint, out)
     return export_encoder(checkpoint, out, torchscript=torchscript)
 

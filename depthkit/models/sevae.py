@@ -42,6 +42,7 @@ __all__ = [
     "SeVAEEncoder",
     "SeVAEGeometry",
     "SeVAELoss",
+    "SeVAEModelConfig",
     "geometry_for",
     "kl_divergence",
     "parse_size",
@@ -172,6 +173,28 @@ def parse_size(text: str) -> tuple[int, int]:
     if m is None:
         raise InputError(f"size must look like HEIGHTxWIDTH (e.g. 270x480), got {text!r}")
     return int(m.group(1)), int(m.group(2))
+
+
+@dataclass(frozen=True)
+class SeVAEModelConfig:
+    """What builds a seVAE and says how it was trained, kept in its checkpoint as ``model_config``.
+
+    The vanilla VAE has the seVAE's architecture and differs only in its loss."""
+
+    size: str  # "HxW", the input size
+    vanilla: bool = False
+    latent_dim: int = LATENT_DIM
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        return parse_size(self.size)
+
+    @property
+    def kind(self) -> str:
+        return "vanilla-vae" if self.vanilla else "sevae"
+
+    def to_dict(self) -> dict[str, str | bool | int]:
+        return {"size": self.size, "vanilla": self.vanilla, "latent_dim": self.latent_dim}
 
 
 def _conv(spec: tuple[int, int, int, int, int | Pair]) -> nn.Conv2d:

@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.episodes.dynamics import RobotState
 from depthkit.navigation.run import SECTION_NAMES, NavConfig, fly_course
 from depthkit.progress import make_progress
+from depthkit.vehicle.camera import camera_intrinsics
+from depthkit.vehicle.dynamics import RobotState
 
 __all__ = ["Method", "NavJob", "evaluate_nav", "learned_scorer_factory", "start_state"]
 
@@ -67,12 +68,11 @@ def learned_scorer_factory(
     """Loads the models once; returns make_scorer(pose_fn, depth) for `fly_course`."""
     import torch
 
-    from depthkit.data.normalize import normalize_depth
+    from depthkit.models.input import depth_to_input
+    from depthkit.models.load import load_cpn, load_model
     from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
     from depthkit.planning.planner import cpn_scorer
     from depthkit.sim.noise import apply_sensor_noise
-    from depthkit.train.cpn import load_cpn
-    from depthkit.train.data import resize_batch
 
     if method.cpn == "oracle":
         raise ValueError("the geometry oracle needs the world: use oracle_factory")
@@ -84,8 +84,6 @@ def learned_scorer_factory(
     channels_last(cpn)
     encoder = None
     if method.vae is not None:
-        from depthkit.train.sevae import load_model
-
         encoder, _ = load_model(method.vae)
         channels_last(encoder)
         size = encoder.size
@@ -97,10 +95,9 @@ def learned_scorer_factory(
         valid = depth_m > 0
         if sensor_noise:
             depth_m, valid = apply_sensor_noise(depth_m, np.zeros(depth_m.shape, np.uint16), fx, [], rng, max_depth_m)
-        units = np.round(depth_m * 1000).astype(np.uint16)
-        x = torch.from_numpy(normalize_depth(units, valid & (depth_m <= max_depth_m), 0.001, max_depth_m))[None, None]
-        v = torch.from_numpy(valid)[None, None]
-        x, _, _ = resize_batch(x, v, torch.ones_like(x), size)
+        x = depth_to_input(
+            depth_m, valid & (depth_m <= max_depth_m), depth_unit_m=1.0, max_depth_m=max_depth_m, size=size
+        )
         with torch.no_grad(), autocast(precision):
             x = to_layout(x)
             latent = encoder.encode(x)[0] if encoder is not None else cpn.image_features(x)[0]  # type: ignore[operator]
@@ -110,7 +107,6 @@ def learned_scorer_factory(
 
 
 def _run_job(job: NavJob) -> dict[str, Any]:
-    from depthkit.geometry import Intrinsics
     from depthkit.navigation.scorers import geometry_scorer
     from depthkit.sim.render import Renderer
     from depthkit.sim.world import generate_world, preset_config
@@ -120,7 +116,7 @@ def _run_job(job: NavJob) -> dict[str, Any]:
     )
     rng = np.random.default_rng([job.seed, job.run])
     start = start_state(world, job.config, rng)
-    intr = Intrinsics.from_fov(job.width, job.height, 87.0)
+    intr = camera_intrinsics(job.width, job.height)
     renderer = Renderer(job.width, job.height, intr, job.max_depth_m)
     make: Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any]
     try:

@@ -18,14 +18,15 @@ from typing import Any
 import numpy as np
 
 from depthkit.episodes.collect import CollectConfig, Policy, PolicyFactory
-from depthkit.episodes.dynamics import RobotState
 from depthkit.episodes.errors import EpisodeError
-from depthkit.episodes.primitives import from_reference, sample_primitive, to_reference
 from depthkit.navigation.run import toward_height
 from depthkit.planning.planner import Planner, PlannerConfig
 from depthkit.sim.world import World
+from depthkit.store.store import Store
+from depthkit.vehicle.dynamics import RobotState
+from depthkit.vehicle.primitives import from_reference, random_reference
 
-__all__ = ["PolicyConfig", "planner_policy", "planner_policy_factory"]
+__all__ = ["PolicyConfig", "make_planner_policy", "planner_policy", "planner_policy_factory"]
 
 # make_scorer(pose_fn, depth) -> scorer, as `fly_course` takes it
 ScorerMaker = Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any]
@@ -63,9 +64,7 @@ def planner_policy(
             held["height"] = float(state.position[2])
         if step % t.horizon == 0:
             held["reference"] = (
-                to_reference(sample_primitive(rng, t.v_max, state.pitch, collect.hfov_deg), state.yaw)
-                if rng.random() < cfg.explore
-                else None
+                random_reference(rng, t.v_max, state, collect.hfov_deg) if rng.random() < cfg.explore else None
             )
         if held["reference"] is not None:
             return from_reference(held["reference"], state.yaw)
@@ -101,3 +100,10 @@ def planner_policy_factory(cfg: PolicyConfig, collect: CollectConfig, max_depth_
         return planner_policy(oracle, cfg, collect, rng)
 
     return make
+
+
+def make_planner_policy(cfg: PolicyConfig, collect: CollectConfig, store: Store) -> PolicyFactory:
+    """`planner_policy_factory` for collecting into `store`: the camera `collect_episodes`
+    renders with there (`CollectConfig.intrinsics`) and the store's depth range."""
+    meta = store.meta
+    return planner_policy_factory(cfg, collect, meta.max_depth_m, collect.intrinsics(meta.width, meta.height).fx)

@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.episodes.collect import step_collision
-from depthkit.episodes.dynamics import Robot, RobotConfig, RobotState, Timing
 from depthkit.planning.planner import Decision, Planner, PlannerConfig
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.world import World
+from depthkit.vehicle.collision import fly_step
+from depthkit.vehicle.dynamics import Robot, RobotConfig, RobotState, Timing
 
 __all__ = ["SECTION_NAMES", "NavConfig", "RunResult", "fly_course", "goal_direction", "toward_height"]
 
@@ -123,9 +123,7 @@ def fly_course(
             on_decision(state, depth, decision, pcfg)
         decisions += 1
         dead_ends += int(decision.dead_end)
-        path = robot.act(state, decision.action)
-        positions = np.stack([s.position for s in path])
-        hit_at = step_collision(world, positions, cfg.timing.substeps_per_frame, cfg.robot.radius)
+        path, hit_at = fly_step(world, robot, state, decision.action)
         t_sim += cfg.timing.action_dt
         if hit_at is not None:
             trace.append(hit_at)

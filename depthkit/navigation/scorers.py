@@ -12,9 +12,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from depthkit.episodes.collect import collides
-from depthkit.episodes.primitives import to_reference
 from depthkit.sim.world import World
+from depthkit.vehicle.collision import collides
+from depthkit.vehicle.primitives import to_reference
 
 __all__ = ["Scorer", "geometry_scorer", "ignore_obstacles_scorer"]
 

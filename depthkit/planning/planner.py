@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from depthkit.episodes.primitives import PrimitiveLibrary
 from depthkit.models.precision import autocast
 from depthkit.planning.unscented import default_covariance, sigma_points
+from depthkit.vehicle.primitives import PrimitiveLibrary
 
 __all__ = ["Decision", "Planner", "PlannerConfig", "cpn_scorer", "erode_yaw", "select", "uac_scores"]
 

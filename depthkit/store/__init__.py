@@ -1,6 +1,7 @@
 """The depthkit store: a zarr v3 group of atomically committed shards."""
 
 from depthkit.store.format import FORMAT, FRAMES_PER_SHARD, VERSION
+from depthkit.store.staging import publish, stage_copy, staging_dir
 from depthkit.store.store import Shard, Store, StoreMeta, create_store, open_store
 from depthkit.store.writer import FRAME_CODEC, ShardWriter, Source, quantize_depth
 
@@ -16,5 +17,8 @@ __all__ = [
     "StoreMeta",
     "create_store",
     "open_store",
+    "publish",
     "quantize_depth",
+    "stage_copy",
+    "staging_dir",
 ]

@@ -19,10 +19,14 @@ __all__ = [
     "FORMAT",
     "FRAMES_PER_SHARD",
     "FRAME_ARRAYS",
+    "LATENT_MU",
+    "LATENT_MU_FLIPPED",
     "OBJECT_COLUMNS",
     "SHARDS",
     "SOURCE_KINDS",
+    "SPLITS",
     "STAGING",
+    "TOP_LEVEL",
     "VERSION",
 ]
 
@@ -32,7 +36,9 @@ ATTRS_KEY: Final = "depthkit"  # every depthkit attribute lives under this key
 SHARDS: Final = "shards"
 EPISODES: Final = "episodes"  # collision-episode shards: frame arrays plus per-step state/action
 DATAPOINTS: Final = "datapoints"  # named CPN datapoint sets indexing episode frames
+SPLITS: Final = "splits"  # named train/val splits, attrs only (depthkit.data.splits)
 STAGING: Final = ".staging"  # shards under construction; never read
+TOP_LEVEL: Final = (SHARDS, EPISODES, DATAPOINTS, SPLITS, STAGING)  # every group a store may hold
 SOURCE_KINDS: Final = ("realsense", "ros", "nyu", "sim")
 
 # name -> (dtype, trailing shape beyond (n, H, W)); all frame axis first
@@ -50,6 +56,10 @@ OBJECT_COLUMNS: Final[dict[str, str]] = {
     "thin": "bool",
     "label": "str",
 }
+# optional per-shard arrays: seVAE latents μ (n_frames, J) float32 ('depthkit encode'), and
+# for episode shards also μ of the mirrored frames (the CPN's flipped datapoints)
+LATENT_MU: Final = "latent_mu"
+LATENT_MU_FLIPPED: Final = "latent_mu_flipped"
 FRAMES_PER_SHARD: Final = 64  # frames in one zarr shard (one file); writers fill whole ones
 
 DEFAULT_HEIGHT: Final = 270

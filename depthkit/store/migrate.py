@@ -23,9 +23,8 @@ from zarr.codecs import Crc32cCodec
 from depthkit.errors import StoreError, StoreVersionError
 from depthkit.store import format as fmt
 from depthkit.store.blocks import checksummed, fast_layout, read_block, read_frames, write_block
-from depthkit.store.rewrite import stage_copy, staging_dir
+from depthkit.store.staging import publish, stage_copy, staging_dir
 from depthkit.store.store import Store, StoreMeta
-from depthkit.store.writer import publish
 
 __all__ = ["MIGRATIONS", "migrate", "store_version"]
 

@@ -10,9 +10,7 @@ marker.
 
 from __future__ import annotations
 
-import os
 import shutil
-import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,8 +26,8 @@ from depthkit.errors import InputError, ShardExistsError, StoreError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
 from depthkit.store.blocks import write_block
-from depthkit.store.parking import park_name
 from depthkit.store.schema import validate
+from depthkit.store.staging import publish, staging_dir
 from depthkit.store.store import Store, utc_now
 
 __all__ = ["CHECKSUMMED", "FRAME_CODEC", "ShardWriter", "Source", "quantize_depth", "write_objects"]
@@ -151,12 +149,8 @@ class ShardWriter:
         self._arrays: dict[str, zarr.Array] = {}
         self._closed = False
         if store.is_local:
-            self._staging_rel = f"{fmt.STAGING}/{shard_id}.{uuid.uuid4().hex[:12]}"
-            self._staging_path: Path | None = store.local_path / self._staging_rel
-            try:  # never parents: a store removed meanwhile must not come back half made
-                self._staging_path.parent.mkdir(exist_ok=True)
-            except FileNotFoundError:
-                raise StoreError(f"{store.path}: the store was removed while this writer opened it") from None
+            # never parents: a store removed meanwhile must not come back half made
+            self._staging_path: Path | None = staging_dir(store, shard_id, "write", create_store_dirs=False)
             try:
                 self._group = zarr.open_group(str(self._staging_path), mode="w-")
             except BaseException:  # a full disk, say: the folder zarr made is ours to remove
@@ -165,8 +159,7 @@ class ShardWriter:
                 raise
         else:  # no atomic rename: build in place, the "complete" marker comes last
             self._staging_path = None
-            self._staging_rel = f"{root}/{shard_id}"
-            self._group = zarr.open_group(store.group.store, path=self._staging_rel, mode="w")
+            self._group = zarr.open_group(store.group.store, path=f"{root}/{shard_id}", mode="w")
 
     # -- appending ----------------------------------------------------------------------
     @property
@@ -352,34 +345,3 @@ class ShardWriter:
     ) -> None:
         if exc_type is not None or not self._closed:
             self.abort()
-
-
-def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: str = fmt.SHARDS) -> None:
-    """Move a complete staging folder to ``<root>/<shard_id>`` atomically.
-
-    Replacing takes two renames: the old shard is parked in ``.staging/`` under a name
-    holding this process's id, then the new one moved in. A writer killed between the two
-    leaves the parked copy, which the next writable open (or ``depthkit check --repair``)
-    moves back (see `depthkit.store.store.recover_parked`).
-    """
-    store.materialize()  # a new store appears with its first shard
-    (store.local_path / root).mkdir(exist_ok=True)
-    if not (store.local_path / root / "zarr.json").exists():
-        zarr.open_group(store.group.store, path=root, mode="a")
-    target = store.local_path / root / shard_id
-    old: Path | None = None
-    if target.exists():
-        if not replace:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise ShardExistsError(f"{store.path}: shard {shard_id!r} already exists (use --replace)")
-        old = staging.parent / park_name(shard_id, root)
-        os.rename(target, old)
-    try:
-        os.rename(staging, target)  # atomic; fails if another writer got there first
-    except OSError:
-        if old is not None:
-            os.rename(old, target)
-        shutil.rmtree(staging, ignore_errors=True)
-        raise ShardExistsError(f"{store.path}: shard {shard_id!r} was committed by another writer") from None
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

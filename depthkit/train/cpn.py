@@ -25,23 +25,24 @@ import numpy as np
 import torch
 
 from depthkit.episodes.build import load_datapoints
-from depthkit.episodes.latents import LATENT_ARRAYS, ensure_episode_latents
-from depthkit.errors import InputError
-from depthkit.models.cpn import CPN, CPNConfig, EndToEndCPN, cpn_loss
+from depthkit.models.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.models.cpn import CPNConfig, cpn_loss
+from depthkit.models.input import depth_to_input
+from depthkit.models.latents import EPISODE_LATENT_ARRAYS, ensure_episode_latents
+from depthkit.models.load import make_cpn
 from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
+from depthkit.models.sevae import parse_size
 from depthkit.progress import make_progress
 from depthkit.store import format as fmt
 from depthkit.store import open_store
 from depthkit.store.schema import validate
-from depthkit.train.checkpoint import MAX_MODEL_SIDE, checkpoint_field, load_checkpoint, load_weights, save_checkpoint
-from depthkit.train.plot import save_line_chart
-from depthkit.train.sevae import TrainingError
+from depthkit.train.curves import save_line_chart
+from depthkit.train.errors import TrainingError
 
 __all__ = [
     "CPNTrainConfig",
     "image_datapoints",
     "latent_datapoints",
-    "load_cpn",
     "roc_auc",
     "step_metrics",
     "train_cpn",
@@ -122,9 +123,12 @@ def latent_datapoints(store_path: str, datapoints: str, vae: str | None) -> dict
     shards = [store.shard(sid, fmt.EPISODES) for sid in attrs["shards"]]
     episodes = [np.asarray(s.array("episode")[:]) for s in shards]
     if vae:
-        lat = [{n: np.asarray(s.array(n)[:]) for n in LATENT_ARRAYS} for s in shards]
+        lat = [{n: np.asarray(s.array(n)[:]) for n in EPISODE_LATENT_ARRAYS} for s in shards]
         latent = np.stack(
-            [lat[e][LATENT_ARRAYS[int(f)]][fr] for e, fr, f in zip(dp.episode, dp.frame, dp.flipped, strict=True)]
+            [
+                lat[e][EPISODE_LATENT_ARRAYS[int(f)]][fr]
+                for e, fr, f in zip(dp.episode, dp.frame, dp.flipped, strict=True)
+            ]
         )
     else:
         latent = np.zeros((len(dp.episode), BLIND_LATENT), np.float32)
@@ -139,10 +143,7 @@ def latent_datapoints(store_path: str, datapoints: str, vae: str | None) -> dict
 
 
 def image_datapoints(store_path: str, datapoints: str, size: tuple[int, int] | None) -> dict[str, np.ndarray]:
-    """d with images: every referenced episode frame once, normalised, at `size`; rows index them."""
-    from depthkit.data.normalize import normalize_depth
-    from depthkit.train.data import resize_batch
-
+    """d with images: every referenced episode frame once, as model input at `size`; rows index them."""
     store = open_store(store_path)
     dp, attrs = load_datapoints(store, datapoints)
     meta = store.meta
@@ -157,9 +158,9 @@ def image_datapoints(store_path: str, datapoints: str, size: tuple[int, int] | N
         for k in range(0, len(sel), 256):
             part = frames[k : k + 256]
             raw = {n: np.stack([np.asarray(shard.array(n)[int(f)]) for f in part]) for n in ("depth", "valid")}
-            d = torch.from_numpy(normalize_depth(raw["depth"], raw["valid"], meta.depth_unit_m, meta.max_depth_m))
-            v = torch.from_numpy(raw["valid"])
-            d, _, _ = resize_batch(d[:, None], v[:, None], torch.ones_like(d[:, None]), size)
+            d = depth_to_input(
+                raw["depth"], raw["valid"], depth_unit_m=meta.depth_unit_m, max_depth_m=meta.max_depth_m, size=size
+            )
             images[sel[k : k + 256]] = d.numpy().astype(np.float16)
     episodes = [np.asarray(store.shard(sid, fmt.EPISODES).array("episode")[:]) for sid in attrs["shards"]]
     key = np.array([e * 100_000 + episodes[e][fr] for e, fr in zip(dp.episode, dp.frame, strict=True)])
@@ -207,34 +208,6 @@ def validation_mask(keys: np.ndarray, val: float, seed: int) -> np.ndarray:
     return np.array([is_val[int(k)] for k in keys])
 
 
-def _make_model(end_to_end: bool, size: tuple[int, int] | None, model_config: dict[str, Any]) -> torch.nn.Module:
-    if end_to_end:
-        assert size is not None
-        return EndToEndCPN(size[0], size[1], CPNConfig(**model_config))
-    return CPN(CPNConfig(**model_config))
-
-
-def load_cpn(checkpoint: str | Path) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """The CPN (or end-to-end baseline) of a checkpoint, in eval mode, and its saved state."""
-    state = load_checkpoint(checkpoint, kind="cpn")
-    model_config = checkpoint_field(state, "model_config", checkpoint)
-    size = state.get("input_size") or None
-    sides = [*model_config.values(), *(size or ())]
-    if (
-        set(model_config) - {f.name for f in fields(CPNConfig)}
-        or (size is not None and (not isinstance(size, list | tuple) or len(size) != 2))
-        or not all(isinstance(v, int) and 0 < v <= MAX_MODEL_SIDE for v in sides)
-        or (bool(state.get("end_to_end")) and size is None)
-    ):
-        raise InputError(f"{checkpoint}: checkpoint has a malformed 'model_config' or 'input_size'")
-    try:
-        model = _make_model(bool(state.get("end_to_end")), None if size is None else (size[0], size[1]), model_config)
-    except ValueError as exc:
-        raise InputError(f"{checkpoint}: checkpoint has a malformed 'model_config' ({exc})") from None
-    load_weights(model, state.get("model"), checkpoint)
-    return model.eval(), state
-
-
 def _forward(
     model: torch.nn.Module, inputs: _Inputs, data: dict[str, torch.Tensor], rows: torch.Tensor, precision: str
 ) -> torch.Tensor:
@@ -273,8 +246,6 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
     if config.blind and (config.end_to_end or config.vae):
         raise TrainingError(f"{run}: --blind trains on state and actions only: give neither --vae nor --end-to-end")
     if config.end_to_end:
-        from depthkit.models.sevae import parse_size
-
         size = parse_size(config.size) if config.size else None
         arrays = image_datapoints(config.store, config.datapoints, size)
         size = tuple(arrays["images"].shape[-2:])
@@ -294,7 +265,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
     data = {k: torch.from_numpy(np.ascontiguousarray(arrays[k])).float() for k in ("state", "actions", "labels")}
     precision = resolve_precision(config.precision)
     torch.manual_seed(config.seed)
-    model = _make_model(config.end_to_end, size, model_config)
+    model = make_cpn(config.end_to_end, size, model_config)
     if config.end_to_end:
         channels_last(model)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)

@@ -47,23 +47,18 @@ from depthkit.data.dataset import StoreDataset
 from depthkit.data.errors import DataError
 from depthkit.data.loader import make_loader
 from depthkit.errors import InputError
+from depthkit.models.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.models.input import batch_to_input
 from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
-from depthkit.models.sevae import SeVAE, parse_size, sevae_loss
+from depthkit.models.sevae import SeVAE, SeVAEModelConfig, parse_size, sevae_loss
 from depthkit.progress import make_progress
 from depthkit.store import open_store
 from depthkit.store.schema import validate
-from depthkit.train.checkpoint import (
-    MAX_MODEL_SIDE,
-    checkpoint_field,
-    load_checkpoint,
-    load_weights,
-    save_checkpoint,
-)
-from depthkit.train.data import prepare_batch
-from depthkit.train.plot import save_line_chart
+from depthkit.train.curves import save_line_chart
+from depthkit.train.errors import TrainingError
 from depthkit.viz import colorize_depth, colorize_heat, grid, label_tile, outline, save_png
 
-__all__ = ["SeVAEConfig", "TrainResult", "TrainingError", "load_model", "montage", "resume_config", "train_sevae"]
+__all__ = ["SeVAEConfig", "TrainResult", "montage", "resume_config", "train_sevae"]
 
 CONFIG_SCHEMA = "sevae-config.schema.json"
 LAST = "last.pt"
@@ -81,10 +76,6 @@ METRIC_FIELDS = [
 ]
 # Fields a resumed run may change; every other field must match the run's config.json.
 RESUMABLE = frozenset({"epochs", "workers", "lr", "resume", "precision"})
-
-
-class TrainingError(InputError):
-    """Training cannot go on (e.g. the loss became NaN); the last good checkpoint is kept."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +99,12 @@ class SeVAEConfig:
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
+
+    def model_config(self) -> SeVAEModelConfig:
+        """What builds this run's model (the size resolved)."""
+        if self.size is None:
+            raise InputError("the run's size is not resolved yet")
+        return SeVAEModelConfig(size=self.size, vanilla=self.vanilla)
 
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> SeVAEConfig:
@@ -251,25 +248,6 @@ def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:
     save_line_chart(run / "loss.png", series, x=[m["epoch"] for m in metrics], title="loss per image", log_y=True)
 
 
-# -- model loading --------------------------------------------------------------------------
-
-
-def load_model(checkpoint: str | Path, map_location: str | torch.device = "cpu") -> tuple[SeVAE, SeVAEConfig]:
-    """The model of a checkpoint (in eval mode) and its run's config."""
-    state = load_checkpoint(checkpoint, map_location)
-    try:
-        config = SeVAEConfig.from_json(dict(checkpoint_field(state, "config", checkpoint)))
-        h, w = parse_size(config.size if isinstance(config.size, str) else "")
-    except (TypeError, InputError) as exc:
-        raise InputError(f"{checkpoint}: checkpoint has a malformed 'config' ({exc})") from None
-    if max(h, w) > MAX_MODEL_SIDE:
-        raise InputError(f"{checkpoint}: checkpoint's model size {h}x{w} exceeds {MAX_MODEL_SIDE} pixels a side")
-    model = SeVAE(h, w)
-    load_weights(model, state.get("model"), checkpoint)
-    model.eval()
-    return model.to(map_location), config
-
-
 # -- the loop ---------------------------------------------------------------------------------
 
 
@@ -291,7 +269,7 @@ def _evaluate(
     sums = [0.0, 0.0, 0.0, 0.0]
     with torch.no_grad():
         for batch in loader:
-            x, valid, weight = prepare_batch(batch, size, device)
+            x, valid, weight = batch_to_input(batch, size, device)
             with autocast(precision, device):
                 logits, mu, logvar = model(to_layout(x))
             logits, mu, logvar = logits.float(), mu.float(), logvar.float()
@@ -405,7 +383,7 @@ def _train(
             sums = [0.0, 0.0, 0.0, 0.0]
             t0 = time.perf_counter()
             for step, batch in enumerate(train_loader):
-                x, valid, weight = prepare_batch(batch, size, device)
+                x, valid, weight = batch_to_input(batch, size, device)
                 with autocast(precision, device):
                     logits, mu, logvar = net(to_layout(x))
                 nu = None if config.vanilla else weight
@@ -450,6 +428,7 @@ def _train(
                     {
                         "epoch": epoch + 1,
                         "config": config.to_json(),
+                        "model_config": config.model_config().to_dict(),
                         "model": model.state_dict(),
                         "optimizer": optimizer.state_dict(),
                         "metrics": metrics,
@@ -486,7 +465,7 @@ def _save_montage(
     if not items:
         return
     batch = {k: torch.stack([it[k] for it in items]) for k in ("depth", "valid", "weight")}
-    x, valid, weight = prepare_batch(batch, size, device)
+    x, valid, weight = batch_to_input(batch, size, device)
     was_training = model.training
     model.eval()
     recon = model.reconstruct(x)

@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.episodes.dynamics import Timing
 from depthkit.sim.poses import camera_matrix
 from depthkit.store.store import Shard, Store
+from depthkit.vehicle.dynamics import Timing
 from depthkit.view.errors import ViewError
 from depthkit.view.rrd import camera, parse_frames, require_rerun
 from depthkit.view.world import log_world

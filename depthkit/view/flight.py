@@ -29,9 +29,9 @@ from depthkit.view.rrd import APP_ID, camera, open_recording, require_rerun
 from depthkit.view.world import log_world
 
 if TYPE_CHECKING:
-    from depthkit.episodes.dynamics import RobotState
     from depthkit.planning.planner import Decision, PlannerConfig
     from depthkit.sim.world import World
+    from depthkit.vehicle.dynamics import RobotState
 
 __all__ = ["FlightRecorder", "flight_entity", "merge_recordings", "part_path", "parts_folder", "score_colors"]
 

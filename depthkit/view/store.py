@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from depthkit import viz
-from depthkit.label.weights import WeightConfig, is_proposal, thin_weights
+from depthkit.label.weights import WeightConfig, thin_rows, thin_weights
 from depthkit.store import format as fmt
 from depthkit.store.store import Shard, Store, open_store
 from depthkit.view.errors import ViewError
@@ -126,7 +126,7 @@ class _Objects:
         self.frame = obj["frame"].astype(np.int64)
         self.instance = obj["instance"].astype(np.int64)
         self.label = np.asarray([str(v) for v in obj["label"].tolist()], dtype=object)
-        self.thin = obj["thin"].astype(bool) | (is_proposal(obj["label"]) if include_proposals else False)
+        self.thin = thin_rows(obj, include_proposals=include_proposals)
         order = np.argsort(self.frame, kind="stable")
         self.frame, self.instance, self.label, self.thin = (
             self.frame[order],

@@ -5,7 +5,8 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from cli.main import app
-from depthkit.ingest.ros import ingest_recording, write_recording
+from depthkit.ingest.ros import ingest_recording
+from depthkit.samples.ros import write_recording
 from depthkit.store import open_store
 from tests.ingest.ros.helpers import K, as_units, depth_metres, small_store
 

@@ -3,13 +3,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from depthkit.episodes.collect import CollectConfig, collides, fly_episode
+from depthkit.episodes.collect import CollectConfig, fly_episode
 from depthkit.episodes.datapoints import episode_datapoints, flip_actions
-from depthkit.episodes.dynamics import Robot, RobotState, Timing
-from depthkit.geometry import Intrinsics
 from depthkit.sim.render import Renderer
 from depthkit.sim.shapes import Box, Cylinder
 from depthkit.sim.world import World, WorldConfig, WorldObject
+from depthkit.vehicle.camera import camera_intrinsics
+from depthkit.vehicle.collision import collides
+from depthkit.vehicle.dynamics import Robot, RobotState, Timing
 
 EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 BOUNDS = ((-10.0, -10.0, 0.0), (20.0, 10.0, 6.0))
@@ -31,7 +32,7 @@ def asymmetric_world(sign: float = 1.0) -> World:
 
 @pytest.fixture(scope="module")
 def renderer():
-    r = Renderer(96, 54, Intrinsics.from_fov(96, 54, 87.0), 10.0)
+    r = Renderer(96, 54, camera_intrinsics(96, 54), 10.0)
     yield r
     r.close()
 
@@ -68,12 +69,6 @@ def test_first_collision_label_is_where_the_wall_is(renderer) -> None:
     assert first == (k_c if k_c < 15 else None)
     # the wall fills the view before the crash and is nearer than at the start
     assert rec.depth[-1][27, 48] < rec.depth[0][27, 48] and rec.ids[-1][27, 48] == 1
-
-
-def test_collides_counts_ground_and_ceiling() -> None:
-    world = wall_world(6.0)
-    pts = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 0.2], [0.0, 0.0, 3.9], [5.8, 0.0, 2.0]])
-    assert collides(world, pts, 0.3, ceiling_m=4.0).tolist() == [False, True, True, True]
 
 
 def test_flipped_actions_in_the_mirrored_world_mirror_everything(renderer) -> None:
@@ -118,7 +113,7 @@ def test_same_seed_same_episode(renderer) -> None:
 
 
 def test_alternatives_are_what_the_robot_would_have_hit(renderer) -> None:
-    from depthkit.episodes.primitives import from_reference
+    from depthkit.vehicle.primitives import from_reference
 
     world = asymmetric_world()
     plain = CollectConfig(episodes=1, timeout_s=6.0)
@@ -146,14 +141,16 @@ def test_alternatives_are_what_the_robot_would_have_hit(renderer) -> None:
             assert first == hit_at
 
 
-def test_the_planner_policy_flies_toward_the_goal_through_the_gap(renderer) -> None:
-    from depthkit.navigation.policy import PolicyConfig, planner_policy_factory
+def test_the_planner_policy_flies_toward_the_goal_through_the_gap(renderer, tmp_path) -> None:
+    from depthkit.navigation.policy import PolicyConfig, make_planner_policy
+    from depthkit.store import create_store
     from tests.navigation.test_harness import gap_world
 
     world = gap_world()
     cfg = CollectConfig(episodes=1, timeout_s=14.0, policy="planner")
     start = RobotState(position=np.array([0.0, -2.0, 1.5]))
-    make = planner_policy_factory(PolicyConfig(explore=0.0, speed=1.5), cfg, 10.0, renderer.intrinsics.fx)
+    store = create_store(tmp_path / "ep.zarr", width=96, height=54, max_depth_m=10.0)  # the renderer's camera
+    make = make_planner_policy(PolicyConfig(explore=0.0, speed=1.5), cfg, store)
     rng = np.random.default_rng(0)
     rec = fly_episode(world, lambda p: renderer.render(world, p), cfg, rng, start=start, policy=make(world, rng))
     assert rec.end == "timeout" and not any(rec.collided)
@@ -161,7 +158,7 @@ def test_the_planner_policy_flies_toward_the_goal_through_the_gap(renderer) -> N
     assert track[-1, 0] > 14.0  # through the wall at x = 10
     assert np.abs(track[:, 2] - 1.5).max() < 0.5  # holds the height it started at
     # exploring: whole horizon-long blocks of random primitives, held in the world frame
-    explore = planner_policy_factory(PolicyConfig(explore=1.0), cfg, 10.0, renderer.intrinsics.fx)
+    explore = make_planner_policy(PolicyConfig(explore=1.0), cfg, store)
     rng = np.random.default_rng(1)
     rec = fly_episode(world, lambda p: renderer.render(world, p), cfg, rng, start=start, policy=explore(world, rng))
     refs = np.stack(rec.references)[: cfg.timing.horizon]

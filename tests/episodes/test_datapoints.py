@@ -93,7 +93,7 @@ def test_flip_negates_the_mirrored_components_and_twice_is_identity() -> None:
 
 
 def test_held_primitive_is_a_constant_sequence_in_the_frame_of_its_first_step() -> None:
-    from depthkit.episodes.primitives import from_reference, to_reference
+    from depthkit.vehicle.primitives import from_reference, to_reference
 
     a0 = np.array([1.0, 0.5, 0.1, 0.6], np.float32)
     ref = to_reference(a0, 0.3)
@@ -111,7 +111,7 @@ def test_held_primitive_is_a_constant_sequence_in_the_frame_of_its_first_step() 
 
 def test_alternatives_are_constant_sequences_labelled_from_their_first_hit() -> None:
     from depthkit.episodes.datapoints import alternative_datapoints
-    from depthkit.episodes.primitives import to_reference
+    from depthkit.vehicle.primitives import to_reference
 
     yaws = np.array([0.0, 1.0])
     refs = np.stack(

@@ -13,8 +13,17 @@ from typer.testing import CliRunner
 from cli.main import app
 from depthkit.geometry import Intrinsics, fit_intrinsics
 from depthkit.ingest.errors import IngestError
-from depthkit.ingest.nyu import NYU_INTRINSICS, LabeledFile, ingest_nyu, write_demo_mat
-from depthkit.ingest.nyu.demo import DEMO_CLASSES, FILLER_M, HOLE, RAW_OFFSET_M, TABLE, UNLABELED, decode_color
+from depthkit.ingest.nyu import NYU_INTRINSICS, LabeledFile, ingest_nyu
+from depthkit.samples.nyu import (
+    DEMO_CLASSES,
+    FILLER_M,
+    HOLE,
+    RAW_OFFSET_M,
+    TABLE,
+    UNLABELED,
+    decode_color,
+    write_demo_mat,
+)
 from depthkit.store import Store, open_store
 from tests.conftest import tree_digest
 

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 
 from depthkit.geometry import Intrinsics
+from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, Store, create_store
-from depthkit.synthetic import synthetic_frames
 
 INTR = Intrinsics(252.9, 252.9, 239.5, 134.5)
 SHA = "cd" * 32

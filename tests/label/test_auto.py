@@ -7,8 +7,8 @@ import pytest
 
 from depthkit.label import PROPOSED_LABEL, LabelError, label_auto, propose, rewrite_labels, shard_weights
 from depthkit.label import rewrite as rewrite_module
+from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, create_store, open_store
-from depthkit.synthetic import synthetic_frames
 from tests.conftest import tree_digest
 from tests.label.helpers import INTR, SHA, synthetic_store
 

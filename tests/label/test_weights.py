@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from depthkit.label import LabelError, WeightConfig, shard_weights, thin_weights
+from depthkit.label import PROPOSED_LABEL, LabelError, WeightConfig, shard_weights, thin_instance_ids, thin_weights
 from depthkit.store import open_store
 from tests.label.helpers import synthetic_store
 
@@ -110,3 +110,18 @@ def test_shard_weights_use_proposals_only_when_asked(tmp_path) -> None:
     assert (w > 1).any()
     np.testing.assert_array_equal(shard_weights(shard, 1, 2), expect[1:])
     assert store.shard("rec").objects()["label"][0] in ("rod", "box")
+
+
+def test_thin_instance_ids_per_frame() -> None:
+    """Ground truth always, proposals only when asked; id 0 never; frames outside the range dropped."""
+    objects = {
+        "frame": np.array([0, 0, 0, 1, 2, 2, 3, 5], np.int32),
+        "instance": np.array([3, 1, 0, 2, 4, 4, 1, 1], np.uint16),
+        "thin": np.array([True, True, True, False, True, True, False, True]),
+        "label": np.array(["rod", "wire", "rod", PROPOSED_LABEL, "rod", "rod", PROPOSED_LABEL, "rod"], object),
+    }
+    truth = thin_instance_ids(objects, 0, 4, include_proposals=False)
+    assert [t.tolist() for t in truth] == [[1, 3], [], [4], []]
+    assert all(t.dtype == np.int64 for t in truth)
+    with_props = thin_instance_ids(objects, 1, 4, include_proposals=True)
+    assert [t.tolist() for t in with_props] == [[2], [4], [1]]

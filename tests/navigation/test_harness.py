@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from depthkit.episodes.dynamics import RobotState
-from depthkit.geometry import Intrinsics
 from depthkit.navigation import NavConfig, fly_course, geometry_scorer, ignore_obstacles_scorer
 from depthkit.sim.render import Renderer
 from depthkit.sim.shapes import Box
 from depthkit.sim.world import World, WorldConfig, WorldObject
+from depthkit.vehicle.camera import camera_intrinsics
+from depthkit.vehicle.dynamics import RobotState
 
 EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
@@ -24,7 +24,7 @@ def gap_world() -> World:
 
 @pytest.fixture(scope="module")
 def renderer():
-    r = Renderer(64, 36, Intrinsics.from_fov(64, 36, 87.0), 10.0)
+    r = Renderer(64, 36, camera_intrinsics(64, 36), 10.0)
     yield r
     r.close()
 
@@ -102,9 +102,9 @@ def test_goal_direction_holds_the_flight_height() -> None:
 
 def test_flight_checks_the_last_substep_as_collection_does(renderer) -> None:
     """A wall touched only at the very end of the first action step ends the run at that step."""
-    from depthkit.episodes.collect import step_collision
-    from depthkit.episodes.dynamics import Robot
     from depthkit.planning.planner import Planner, PlannerConfig
+    from depthkit.vehicle.collision import step_collision
+    from depthkit.vehicle.dynamics import Robot
 
     cfg = NavConfig(distance_m=20.0, speed=1.5)
     start = RobotState(position=np.array([0.0, 0.0, cfg.height_m]))

@@ -20,10 +20,11 @@ import torch
 from typer.testing import Result
 
 from cli.main import app
+from depthkit.models.checkpoint import save_checkpoint
 from depthkit.models.cpn import CPN, CPNConfig
 from depthkit.models.sevae import SeVAE
 from depthkit.store import format as fmt
-from depthkit.train import SeVAEConfig, save_checkpoint
+from depthkit.train import SeVAEConfig
 
 MODEL_SIZE = (135, 240)  # the smallest seVAE input the tests' 270x480 stores feed
 

@@ -19,9 +19,10 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from depthkit.data import make_split
-from depthkit.ingest.nyu import write_demo_mat
-from depthkit.ingest.ros import ingest_recording, write_recording
+from depthkit.ingest.ros import ingest_recording
 from depthkit.models.cpn import CPNConfig
+from depthkit.samples.nyu import write_demo_mat
+from depthkit.samples.ros import write_recording
 from depthkit.store import open_store
 from tests.conftest import tree_digest
 from tests.ingest.ros import test_bad_input as bags

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from depthkit.ingest.ros import write_recording
+from depthkit.samples.ros import write_recording
 from depthkit.store import open_store
 from tests.ingest.ros import test_bad_input as bags
 from tests.ingest.ros.helpers import K, as_units, depth_metres, small_store

@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from depthkit.ingest.ros import decode as dec
-from depthkit.ingest.ros import encode as enc
 from depthkit.ingest.ros.imagecheck import MAX_PIXELS
+from depthkit.samples import ros_messages as enc
 
 # DEPTHKIT_FUZZ_EXAMPLES=20000 for a long run
 FUZZ = settings(

@@ -25,8 +25,8 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from depthkit.episodes.build import build_datapoints
-from depthkit.ingest.ros import write_recording
 from depthkit.label.coco import export_coco
+from depthkit.samples.ros import write_recording
 from depthkit.store import create_store, open_store
 from depthkit.store import format as fmt
 from tests.data.conftest import add_sequence

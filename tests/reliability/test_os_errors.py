@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 from cli.common import os_error_line
 from cli.main import app
 from depthkit.data import make_split
-from depthkit.ingest.nyu import write_demo_mat
-from depthkit.ingest.ros import write_recording
+from depthkit.samples.nyu import write_demo_mat
+from depthkit.samples.ros import write_recording
 from depthkit.store import open_store
 from tests.conftest import tree_digest
 from tests.ingest.ros.helpers import K, as_units, depth_metres

@@ -5,12 +5,12 @@ from typing import Any
 
 import pytest
 
-from depthkit.geometry import Intrinsics
 from depthkit.sim.render import Renderer
 from depthkit.sim.world import WorldConfig
+from depthkit.vehicle.camera import camera_intrinsics
 
 W, H, MAX_DEPTH = 480, 270, 10.0
-INTR = Intrinsics.from_fov(W, H, 87.0)
+INTR = camera_intrinsics(W, H)
 
 
 def small_config(seed: int = 0, preset: str = "dense", **kw: Any) -> WorldConfig:

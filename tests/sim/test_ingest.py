@@ -13,11 +13,11 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from depthkit.ingest.common import config_sha256
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.sim import ingest_sim
 from depthkit.sim.world import THIN_LIMIT_M, WorldConfig, generate_world
 from depthkit.store import create_store, open_store
+from depthkit.store.ids import config_sha256
 from tests.conftest import tree_digest
 
 SMALL: dict[str, Any] = {"section_length_m": 16.0, "section_width_m": 12.0}

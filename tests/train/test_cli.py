@@ -7,7 +7,8 @@ import typer
 from typer.testing import CliRunner
 
 from cli.train import register
-from depthkit.train import TrainResult, load_checkpoint
+from depthkit.models.checkpoint import load_checkpoint
+from depthkit.train import TrainResult
 
 
 def _app() -> typer.Typer:

@@ -5,7 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from depthkit.train import load_checkpoint
+from depthkit.models.checkpoint import load_checkpoint
 
 SCRIPT = """
 import sys

@@ -10,8 +10,8 @@ from depthkit.errors import InputError
 from depthkit.eval import evaluate_recon
 from depthkit.eval.recon import FFT
 from depthkit.models import fft_baseline
+from depthkit.models.load import load_model
 from depthkit.train import SeVAEConfig, TrainResult, train_sevae
-from depthkit.train.sevae import load_model
 
 
 def test_fft_only_table_matches_a_direct_computation(tiny_store: Path, tmp_path: Path) -> None:

@@ -11,10 +11,11 @@ import torch
 
 from depthkit.data import StoreDataset
 from depthkit.errors import StoreError
-from depthkit.models.encode import LATENT_ARRAY, encode_store, read_latents
 from depthkit.models.export import export_encoder, run_onnx
+from depthkit.models.latents import LATENT_ARRAY, encode_store, read_latents
+from depthkit.models.load import load_model
 from depthkit.store import open_store
-from depthkit.train import TrainResult, load_model
+from depthkit.train import TrainResult
 
 
 def test_onnx_encoder_matches_pytorch(trained: TrainResult, tmp_path: Path) -> None:
@@ -35,7 +36,7 @@ def test_encode_writes_each_frames_mu(tiny_store: Path, trained: TrainResult, tm
     shutil.copytree(tiny_store, store)
     with pytest.raises(StoreError, match="no latents"):
         read_latents(store, open_store(store).shard_ids()[0])
-    done = dict(encode_store(store, trained.checkpoint, batch=5))
+    done = dict(encode_store(store, trained.checkpoint, batch=5, precision="fp32"))  # compared with fp32 below
     st = open_store(store)
     assert set(done) == set(st.shard_ids())
     assert st.stale_staging() == []

@@ -13,13 +13,13 @@ import torch
 
 from depthkit.errors import InputError
 from depthkit.models import SeVAE
+from depthkit.models.checkpoint import load_checkpoint
 from depthkit.models.cpn import CPN
-from depthkit.models.encode import encode_store, read_latents
+from depthkit.models.latents import encode_store, read_latents
 from depthkit.models.precision import autocast, bf16_supported, channels_last, resolve_precision, to_layout
 from depthkit.planning.planner import PlannerConfig, cpn_scorer
 from depthkit.store import open_store
 from depthkit.train import TrainResult, train_sevae
-from depthkit.train.checkpoint import load_checkpoint
 from tests.train.conftest import tiny_config
 
 

@@ -12,12 +12,13 @@ from typer.testing import CliRunner
 from cli.main import app
 from depthkit.episodes.build import build_datapoints
 from depthkit.episodes.collect import CollectConfig, collect_episodes
-from depthkit.episodes.latents import LATENT_ARRAYS
+from depthkit.models.checkpoint import load_checkpoint
+from depthkit.models.latents import EPISODE_LATENT_ARRAYS
+from depthkit.models.load import load_cpn
 from depthkit.store import create_store, open_store
 from depthkit.store import format as fmt
 from depthkit.train import TrainResult
-from depthkit.train.checkpoint import load_checkpoint
-from depthkit.train.cpn import CPNTrainConfig, load_cpn, roc_auc, step_metrics, train_cpn
+from depthkit.train.cpn import CPNTrainConfig, roc_auc, step_metrics, train_cpn
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,7 @@ def test_cpn_on_latents_trains_stores_latents_and_resumes(
     store = open_store(store_path)
     for sid in store.shard_ids(fmt.EPISODES):
         shard = store.shard(sid, fmt.EPISODES)
-        for name in LATENT_ARRAYS:
+        for name in EPISODE_LATENT_ARRAYS:
             assert shard.array(name).shape == (shard.n_frames, 128)
     half = train_cpn(CPNTrainConfig(out=str(tmp_path / "b"), epochs=1, **base))  # type: ignore[arg-type]
     resumed = train_cpn(CPNTrainConfig(out=str(half), epochs=2, resume=True, **base))  # type: ignore[arg-type]

@@ -12,8 +12,10 @@ import pytest
 import torch
 
 from depthkit.errors import DepthkitError, InputError
+from depthkit.models.checkpoint import load_checkpoint
+from depthkit.models.load import load_model
 from depthkit.store.schema import validate
-from depthkit.train import TrainingError, TrainResult, load_checkpoint, load_model, train_sevae
+from depthkit.train import TrainingError, TrainResult, train_sevae
 from tests.train.conftest import tiny_config
 
 

@@ -5,12 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from depthkit.geometry import Intrinsics
 from depthkit.navigation.evaluate import Method, NavJob, _run_job, evaluate_nav, start_state
 from depthkit.navigation.run import NavConfig
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.render import Renderer
 from depthkit.sim.world import generate_world, preset_config
+from depthkit.vehicle.camera import camera_intrinsics
 from depthkit.view import read_rrd
 from depthkit.view.errors import ViewError
 from depthkit.view.flight import merge_recordings, part_path, parts_folder, score_colors
@@ -51,7 +51,7 @@ def test_every_run_and_decision_reads_back_from_one_file(tmp_path: Path) -> None
     # the first depth image is what the camera saw at the start
     world = generate_world(preset_config("sparse", seed=0 * 1000 + 0))
     start = start_state(world, cfg, np.random.default_rng([0, 0]))
-    intr = Intrinsics.from_fov(W, H, 87.0)
+    intr = camera_intrinsics(W, H)
     renderer = Renderer(W, H, intr, 10.0)
     try:
         depth, _ = renderer.render(world, camera_matrix(start.position, start.yaw, start.pitch, start.roll))

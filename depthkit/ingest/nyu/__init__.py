@@ -1,6 +1,5 @@
 """NYU Depth v2 (labeled set) ingestion: ``depthkit ingest nyu``."""
 
-from depthkit.ingest.nyu.demo import write_demo_mat
 from depthkit.ingest.nyu.ingest import NYU_INTRINSICS, NyuIngestResult, ingest_nyu, prepare_frame
 from depthkit.ingest.nyu.mat import LabeledFile, read_splits
 
@@ -11,5 +10,4 @@ __all__ = [
     "ingest_nyu",
     "prepare_frame",
     "read_splits",
-    "write_demo_mat",
 ]

@@ -3,7 +3,6 @@
 from depthkit.ingest.ros.batch import ingest_many, results_table
 from depthkit.ingest.ros.ingest import IngestOptions, IngestResult, ingest_recording, parse_intrinsics
 from depthkit.ingest.ros.reader import Recording, TopicInfo, open_recording
-from depthkit.ingest.ros.recordings import write_demo_recording, write_recording
 from depthkit.ingest.ros.topics import Streams, find_streams
 
 __all__ = [
@@ -18,6 +17,4 @@ __all__ = [
     "open_recording",
     "parse_intrinsics",
     "results_table",
-    "write_demo_recording",
-    "write_recording",
 ]

@@ -18,14 +18,13 @@ A recording whose frames have no partner at all is stored without colour.
 from __future__ import annotations
 
 import contextlib
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from depthkit.errors import ShardExistsError
 from depthkit.geometry import Intrinsics, fit_intrinsics
-from depthkit.ingest.common import apply_far, shard_id_for
+from depthkit.ingest.common import apply_far
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros.frames import FramePass
 from depthkit.ingest.ros.options import DEFAULT_DEPTH_UNITS_M, IngestOptions, IngestResult, parse_intrinsics
@@ -34,6 +33,7 @@ from depthkit.ingest.ros.plan import Plan, Static, plan_frames, read_static
 from depthkit.ingest.ros.reader import Recording, open_recording
 from depthkit.ingest.ros.topics import IMAGE, Streams, find_streams
 from depthkit.store import ShardWriter, Source, Store
+from depthkit.store.ids import shard_id_for
 
 __all__ = ["IngestOptions", "IngestResult", "ingest_recording", "parse_intrinsics"]
 
@@ -186,7 +186,7 @@ def ingest_recording(
                     intr = _source_intrinsics(p, streams, static, opts, state.size)
                     writer = ShardWriter(
                         store,
-                        f"{streams.kind}-pending-{uuid.uuid4().hex[:12]}",
+                        f"{streams.kind}-pending",  # the id comes with the hash; staging is unique
                         source=Source(streams.kind, uri, "0" * 64),
                         sequence=name,
                         intrinsics=fit_intrinsics(intr, state.size, state.hw, opts.fit),

@@ -10,8 +10,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar
 
-from depthkit.ingest.common import file_sha256
 from depthkit.ingest.errors import IngestError
+from depthkit.store.ids import file_sha256
 
 __all__ = ["ProgressBars", "SourceHash", "prefetch"]
 

@@ -9,9 +9,10 @@ import pytest
 
 from depthkit.errors import DepthkitError
 from depthkit.geometry import Intrinsics, fit_intrinsics
-from depthkit.ingest.ros import IngestOptions, ingest_recording, write_recording
+from depthkit.ingest.ros import IngestOptions, ingest_recording
 from depthkit.ingest.ros.align import ColorAligner, Extrinsics, chain_transform
-from depthkit.ingest.ros.encode import quaternion
+from depthkit.samples.ros import write_recording
+from depthkit.samples.ros_messages import quaternion
 from depthkit.store import Store, create_store
 from tests.conftest import FIXTURES
 
@@ -194,8 +195,8 @@ def test_real_recorder_bag_extrinsics(tmp_path: Path) -> None:
 
 def test_ros2_recorder_extrinsics_payload() -> None:
     """librealsense's ROS2 writer stores rs2_extrinsics as text: rotation column-major, then translation."""
-    from depthkit.ingest.ros.encode import typestore_for
     from depthkit.ingest.ros.plan import _rs_extrinsics
+    from depthkit.samples.ros_messages import typestore_for
 
     col_major = ",".join(f"{v:.9f}" for v in R_DC.T.ravel())
     text = f"rotation={col_major};translation={','.join(f'{v:.9f}' for v in T_DC)}"

@@ -11,8 +11,9 @@ from typer.testing import CliRunner
 from cli.main import app
 from depthkit.geometry import Intrinsics
 from depthkit.ingest.errors import IngestError
-from depthkit.ingest.ros import IngestOptions, ingest_recording, write_recording
-from depthkit.ingest.ros.encode import image_msg, typestore_for
+from depthkit.ingest.ros import IngestOptions, ingest_recording
+from depthkit.samples.ros import write_recording
+from depthkit.samples.ros_messages import image_msg, typestore_for
 from depthkit.store import open_store
 from tests.conftest import tree_digest
 from tests.ingest.ros.helpers import K, as_units, colours, depth_metres, small_store

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from depthkit.ingest.ros import decode as dec
-from depthkit.ingest.ros import encode as enc
+from depthkit.samples import ros_messages as enc
 
 
 def test_rvl_decodes_a_hand_built_stream() -> None:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from depthkit.geometry import Intrinsics, fit_frame
-from depthkit.ingest.ros import IngestOptions, ingest_many, ingest_recording, write_demo_recording, write_recording
+from depthkit.ingest.ros import IngestOptions, ingest_many, ingest_recording
+from depthkit.samples.ros import write_demo_recording, write_recording
 from depthkit.store import Store
 from tests.conftest import FIXTURES, tree_digest
 from tests.ingest.ros.helpers import (

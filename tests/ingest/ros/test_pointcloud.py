@@ -9,9 +9,10 @@ import pytest
 
 from depthkit.errors import DepthkitError
 from depthkit.geometry import Intrinsics
-from depthkit.ingest.ros import IngestOptions, ingest_recording, write_recording
-from depthkit.ingest.ros.encode import pointcloud_msg, typestore_for
+from depthkit.ingest.ros import IngestOptions, ingest_recording
 from depthkit.ingest.ros.pointcloud import cloud_intrinsics, cloud_xyz
+from depthkit.samples.ros import write_recording
+from depthkit.samples.ros_messages import pointcloud_msg, typestore_for
 from tests.ingest.ros.helpers import PERIOD, START, K, depth_metres, expected_depth, expected_intrinsics, small_store
 
 

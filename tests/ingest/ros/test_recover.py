@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from depthkit.errors import DepthkitError
-from depthkit.ingest.ros import IngestOptions, ingest_recording, write_recording
+from depthkit.ingest.ros import IngestOptions, ingest_recording
+from depthkit.samples.ros import write_recording
 from depthkit.store import Store, open_store
 from tests.conftest import FIXTURES, tree_digest
 from tests.ingest.ros.helpers import PERIOD, START, K, as_units, depth_metres, expected_depth, small_store

@@ -16,9 +16,10 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from depthkit.ingest.errors import IngestError
-from depthkit.ingest.ros import IngestOptions, ingest_many, ingest_recording, write_recording
+from depthkit.ingest.ros import IngestOptions, ingest_many, ingest_recording
 from depthkit.ingest.ros import decode as dec
-from depthkit.ingest.ros import encode as enc
+from depthkit.samples import ros_messages as enc
+from depthkit.samples.ros import write_recording
 from depthkit.store import open_store
 from tests.conftest import FIXTURES, tree_digest
 from tests.ingest.ros.helpers import PERIOD, START, K, as_units, depth_metres, expected_depth, small_store

@@ -2,14 +2,14 @@
 
 Near the end of a collision episode the horizon is padded, and only collision datapoints
 are padded there, so the padding itself says "a crash is coming". This script scores
-trained CPNs (the seVAE-CPN and the blind one of ``bench/table2.py``) on the validation
+trained CPNs (the seVAE-CPN and the blind one of ``experiments/table2.py``) on the validation
 datapoints of a set, separately for padded and unpadded rows, and prints the share of
 positives in each. With ``--pad random`` datapoints a blind CPN scores padded rows almost as
 well as the seVAE-CPN does; with ``--pad hold`` it cannot.
 
-Usage: python bench/cpn_padding.py --store bench/out/table2c/episodes.zarr --datapoints hold
-       --cpn bench/out/table2c/cpn-hold/best.pt --blind bench/out/table2c/blind-hold/best.pt
-       --vae bench/out/table1/sevae/last.pt
+Usage: python experiments/cpn_padding.py --store experiments/out/table2/episodes.zarr --datapoints hold
+       --cpn experiments/out/table2/cpn-hold/best.pt --blind experiments/out/table2/blind-hold/best.pt
+       --vae experiments/out/table1/sevae/last.pt
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ import numpy as np
 import torch
 
 from depthkit.episodes.build import load_datapoints
+from depthkit.models.load import load_cpn
 from depthkit.store import open_store
-from depthkit.train.cpn import latent_datapoints, load_cpn, step_metrics, validation_mask
+from depthkit.train.cpn import latent_datapoints, step_metrics, validation_mask
 
 
 def scores(checkpoint: str, latent: np.ndarray, arrays: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:

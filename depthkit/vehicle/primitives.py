@@ -1,11 +1,12 @@
 """Motion primitives: constant action sequences over the horizon.
 
 The planning library has N_MP = 256 = 8 elevation angles (±20°, less the current pitch) x
-32 yaw angles (±0.45 · 87° of the camera's field of view), flown at the commanded forward
-speed. As in the authors' library, one elevation row is flown level (v_z = 0 whatever the
+32 yaw angles (±0.45 · 87° of the camera's field of view, `HFOV_DEG`), flown at the
+commanded forward speed. As in the authors' library, one elevation row is flown level (v_z = 0 whatever the
 pitch: the row whose flown elevation is nearest zero), so that holding height never needs a
 zig-zag between a climbing and a descending row (`level_row=False` for the plain grid). The
-collector samples random primitives within the camera's field of view.
+collector, its counterfactuals and the planner's exploring blocks draw random primitives
+within the camera's field of view through `random_reference`.
 """
 
 from __future__ import annotations
@@ -14,7 +15,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PrimitiveLibrary", "from_reference", "primitive_action", "sample_primitive", "to_reference"]
+from depthkit.vehicle.camera import HFOV_DEG, VFOV_DEG
+from depthkit.vehicle.dynamics import RobotState
+
+__all__ = [
+    "PrimitiveLibrary",
+    "from_reference",
+    "primitive_action",
+    "random_reference",
+    "sample_primitive",
+    "to_reference",
+]
 
 
 def to_reference(action: np.ndarray, yaw: float) -> np.ndarray:
@@ -51,7 +62,7 @@ class PrimitiveLibrary:
     n_elevation: int = 8
     n_yaw: int = 32
     max_elevation_deg: float = 20.0
-    hfov_deg: float = 87.0
+    hfov_deg: float = HFOV_DEG
     yaw_fraction: float = 0.45
     level_row: bool = True
 
@@ -77,7 +88,11 @@ class PrimitiveLibrary:
 
 
 def sample_primitive(
-    rng: np.random.Generator, v_max: float, pitch: float = 0.0, hfov_deg: float = 87.0, vfov_deg: float = 58.0
+    rng: np.random.Generator,
+    v_max: float,
+    pitch: float = 0.0,
+    hfov_deg: float = HFOV_DEG,
+    vfov_deg: float = VFOV_DEG,
 ) -> np.ndarray:
     """A random action within the camera's field of view (yaw ±hfov/2, tilt ±vfov/2 less pitch)."""
     half_h, half_v = np.radians(hfov_deg / 2), np.radians(vfov_deg / 2)
@@ -85,3 +100,10 @@ def sample_primitive(
     elevation = rng.uniform(-half_v, half_v) - pitch
     speed = rng.uniform(0.0, v_max)
     return primitive_action(yaw, elevation, speed)
+
+
+def random_reference(
+    rng: np.random.Generator, v_max: float, state: RobotState, hfov_deg: float = HFOV_DEG
+) -> np.ndarray:
+    """A random primitive seen from `state`, as a world-frame reference [v_ref, yaw target] to hold."""
+    return to_reference(sample_primitive(rng, v_max, state.pitch, hfov_deg), state.yaw)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from depthkit.vehicle.camera import HFOV_DEG
+
 __all__ = ["SyntheticFrame", "synthetic_frames"]
 
 
@@ -42,7 +44,7 @@ def synthetic_frames(
 ) -> list[SyntheticFrame]:
     """Return `n` frames of a camera moving slowly through a cluttered room."""
     rng = np.random.default_rng(seed)
-    fx = fx if fx is not None else width / (2 * np.tan(np.radians(87) / 2))
+    fx = fx if fx is not None else width / (2 * np.tan(np.radians(HFOV_DEG) / 2))
     xs, ys = _rays(height, width, fx)
     frames: list[SyntheticFrame] = []
     n_rods = 3

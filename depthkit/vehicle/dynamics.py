@@ -18,12 +18,21 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.episodes.errors import EpisodeError
+from depthkit.vehicle.errors import VehicleError
 
-__all__ = ["Robot", "RobotConfig", "RobotState", "Timing", "yaw_matrix"]
+__all__ = ["Robot", "RobotConfig", "RobotState", "Timing", "collision_substeps", "yaw_matrix"]
 
 
 G = 9.81
+
+
+def collision_substeps(substeps: int, substeps_per_frame: int) -> list[int]:
+    """Indices, within a path of `substeps` substeps, that are checked for collisions.
+
+    The first substep of every camera frame, then the last substep (listed twice when it
+    is also a frame's first, so every action step has the same number of checks).
+    """
+    return [*range(0, substeps, substeps_per_frame), substeps - 1]
 
 
 @dataclass(frozen=True)
@@ -38,11 +47,11 @@ class Timing:
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
-            raise EpisodeError(f"horizon must be at least 1, got {self.horizon}")
+            raise VehicleError(f"horizon must be at least 1, got {self.horizon}")
         if self.v_max <= 0:
-            raise EpisodeError(f"--v-max must be positive, got {self.v_max}")
+            raise VehicleError(f"--v-max must be positive, got {self.v_max}")
         if self.camera_hz <= 0 or self.frames_per_action < 1 or self.substeps_per_frame < 1:
-            raise EpisodeError("camera rate, frames per action and substeps must be positive")
+            raise VehicleError("camera rate, frames per action and substeps must be positive")
 
     @property
     def dt(self) -> float:
@@ -68,9 +77,9 @@ class RobotConfig:
 
     def __post_init__(self) -> None:
         if self.radius <= 0 or self.velocity_lag_s <= 0 or self.max_accel <= 0:
-            raise EpisodeError("robot radius, velocity lag and acceleration limit must be positive")
+            raise VehicleError("robot radius, velocity lag and acceleration limit must be positive")
         if self.yaw_lag_s <= 0 or self.max_yaw_rate <= 0:
-            raise EpisodeError("yaw lag and yaw-rate limit must be positive")
+            raise VehicleError("yaw lag and yaw-rate limit must be positive")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -154,7 +163,7 @@ class Robot:
 
         `references` (K, 4) are [v_ref world, yaw target], as `fly_episode` holds them; the
         integration is `substep`'s, vectorised over K, and the C positions per action step are
-        those the collector checks for collisions (every camera frame, and the step's end).
+        those `step_collision` checks (`collision_substeps`: every camera frame, and the step's end).
         """
         cfg, t = self.config, self.timing
         refs = np.asarray(references, np.float64).reshape(-1, 4)
@@ -162,7 +171,7 @@ class Robot:
         pos = np.repeat(state.position[None].astype(np.float64), k, axis=0)
         vel = np.repeat(state.velocity[None].astype(np.float64), k, axis=0)
         yaw = np.full(k, state.yaw, np.float64)
-        checks = [*range(0, t.substeps_per_action, t.substeps_per_frame), t.substeps_per_action - 1]
+        checks = collision_substeps(t.substeps_per_action, t.substeps_per_frame)
         out = np.empty((k, steps, len(checks), 3))
         for step in range(steps):
             # the action re-expressed at the step's start: the same v_ref, the yaw target within ±π

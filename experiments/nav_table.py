@@ -3,7 +3,7 @@
 Every method flies the same worlds from the same starts for a given seed, so evaluations run
 one method at a time (e.g. while the next model trains) combine into one table.
 
-Usage: python bench/nav_table.py OUT EVAL_DIR [EVAL_DIR ...]
+Usage: python experiments/nav_table.py OUT EVAL_DIR [EVAL_DIR ...]
 """
 
 from __future__ import annotations

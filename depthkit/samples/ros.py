@@ -16,8 +16,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from depthkit.ingest.ros import encode as enc
-from depthkit.synthetic import synthetic_frames
+from depthkit.samples import ros_messages as enc
+from depthkit.samples.frames import synthetic_frames
+from depthkit.vehicle.camera import HFOV_DEG
 
 __all__ = ["Layout", "Storage", "Transport", "write_demo_recording", "write_recording"]
 
@@ -256,7 +257,7 @@ def write_demo_recording(path: Path, n_frames: int = 30) -> Path:
         rgb = np.stack([shade, shade // 2 + 60, 255 - shade], axis=-1)
         rgb[f.instances > 0] = (220, 80, 40)
         color.append(rgb)
-    fx = w / (2 * np.tan(np.radians(87) / 2))
+    fx = w / (2 * np.tan(np.radians(HFOV_DEG) / 2))
     return write_recording(
         path,
         depth,

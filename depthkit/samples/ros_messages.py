@@ -1,9 +1,9 @@
-"""Building ROS image and camera messages, for writing recordings (demo, benchmarks, tests).
+"""Building ROS image and camera messages, for writing sample recordings (demo, benchmarks, tests).
 
-The inverse of `depthkit.ingest.ros.decode`, written independently of it: messages go
-through rosbags' own serializers, compressedDepth follows the image_transport plugin's
-layout (12-byte header, PNG or ``cols, rows`` + RVL words) and RVL is a direct rendering
-of its reference encoder.
+The inverse of `depthkit.ingest.ros.decode`, written independently of it so that a test of
+the reader does not check the reader against itself: messages go through rosbags' own
+serializers, compressedDepth follows the image_transport plugin's layout (12-byte header,
+PNG or ``cols, rows`` + RVL words) and RVL is a direct rendering of its reference encoder.
 """
 
 from __future__ import annotations

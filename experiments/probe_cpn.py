@@ -3,9 +3,9 @@
 Renders one frame 3 m in front of a wide wall and one in an empty world, runs each method's
 scorer (seVAE + CPN, or the end-to-end CPN) and prints the probability of the straight
 primitive at the last horizon step and the mean over all primitives. A check for
-`bench/table2.py` results, apart from the closed loop.
+`experiments/table2.py` results, apart from the closed loop.
 
-Usage: python bench/probe_cpn.py --cpn RUN/best.pt [--vae SEVAE.pt] [--cpn E2E/best.pt ...]
+Usage: python experiments/probe_cpn.py --cpn RUN/best.pt [--vae SEVAE.pt] [--cpn E2E/best.pt ...]
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ import argparse
 
 import numpy as np
 
-from depthkit.episodes.primitives import PrimitiveLibrary
-from depthkit.geometry import Intrinsics
 from depthkit.navigation.evaluate import Method, learned_scorer_factory
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.render import Renderer
 from depthkit.sim.shapes import Box
 from depthkit.sim.world import World, WorldConfig, WorldObject
+from depthkit.vehicle.camera import camera_intrinsics
+from depthkit.vehicle.primitives import PrimitiveLibrary
 
 EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 BOUNDS = ((-5.0, -20.0, 0.0), (40.0, 20.0, 6.0))
@@ -39,7 +39,7 @@ def main() -> None:
         BOUNDS,
     )
     empty = World("open", WorldConfig(), (), BOUNDS)
-    intr = Intrinsics.from_fov(480, 270, 87.0)
+    intr = camera_intrinsics(480, 270)
     seqs = PrimitiveLibrary().sequences(1.5, 15)
     straight = int(np.argmin(np.abs(seqs[:, 0, 3]) + np.abs(seqs[:, 0, 2])))
     state = np.zeros((1, 6), np.float32)

@@ -3,9 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from depthkit.episodes.dynamics import Robot, RobotConfig, RobotState, Timing
-from depthkit.episodes.errors import EpisodeError
-from depthkit.episodes.primitives import PrimitiveLibrary, primitive_action, sample_primitive
+from depthkit.vehicle.camera import HFOV_DEG, VFOV_DEG, camera_intrinsics
+from depthkit.vehicle.dynamics import Robot, RobotConfig, RobotState, Timing
+from depthkit.vehicle.errors import VehicleError
+from depthkit.vehicle.primitives import PrimitiveLibrary, primitive_action, sample_primitive
 
 
 def fly(action, steps=30, state=None):
@@ -58,27 +59,29 @@ def test_primitive_library_shape_and_angles() -> None:
     seqs = lib.sequences(speed=1.5, horizon=15, pitch=np.radians(5))
     assert seqs.shape == (256, 15, 4)
     yaw, elev = lib.angles(np.radians(5))
-    assert np.degrees(yaw).max() == pytest.approx(0.45 * 87) and np.degrees(elev).max() == pytest.approx(15)
+    assert np.degrees(yaw).max() == pytest.approx(0.45 * HFOV_DEG) and np.degrees(elev).max() == pytest.approx(15)
     np.testing.assert_allclose(np.linalg.norm(seqs[:, 0, :3], axis=1), 1.5, atol=1e-5)
     np.testing.assert_allclose(seqs[:, 0, 3], yaw, atol=1e-6)
     a = primitive_action(0.0, 0.0, 2.0)
     np.testing.assert_allclose(a, [2.0, 0, 0, 0])
     rng = np.random.default_rng(0)
     samples = np.stack([sample_primitive(rng, 2.0) for _ in range(500)])
-    assert np.abs(samples[:, 3]).max() <= np.radians(43.5) and np.linalg.norm(samples[:, :3], axis=1).max() <= 2.0
+    assert (
+        np.abs(samples[:, 3]).max() <= np.radians(HFOV_DEG / 2) and np.linalg.norm(samples[:, :3], axis=1).max() <= 2.0
+    )
 
 
 def test_impossible_parameters() -> None:
-    with pytest.raises(EpisodeError, match="horizon"):
+    with pytest.raises(VehicleError, match="horizon"):
         Timing(horizon=0)
-    with pytest.raises(EpisodeError, match="v-max"):
+    with pytest.raises(VehicleError, match="v-max"):
         Timing(v_max=0)
-    with pytest.raises(EpisodeError):
+    with pytest.raises(VehicleError):
         RobotConfig(radius=-1)
 
 
 def test_batched_rollout_is_the_step_by_step_flight() -> None:
-    from depthkit.episodes.primitives import from_reference, to_reference
+    from depthkit.vehicle.primitives import from_reference, to_reference
 
     robot = Robot()
     rng = np.random.default_rng(4)
@@ -107,3 +110,25 @@ def test_primitive_library_has_one_level_row_at_any_pitch(pitch_deg: float) -> N
     assert (seqs[:, 0, 2] == 0.0).sum() == lib.n_yaw
     plain = PrimitiveLibrary(level_row=False).angles(np.radians(pitch_deg))[1].reshape(lib.n_elevation, -1)[:, 0]
     assert (np.abs(plain - rows) > 1e-12).sum() == 1  # only that row differs from the plain grid
+
+
+def test_the_camera_is_a_d455() -> None:
+    assert (HFOV_DEG, VFOV_DEG) == (87.0, 58.0)
+    intr = camera_intrinsics(480, 270)
+    assert intr.fx == pytest.approx(240 / np.tan(np.radians(43.5))) and intr.fy == intr.fx
+    assert (intr.cx, intr.cy) == (239.5, 134.5)
+
+
+def test_random_references_are_primitives_within_the_view_held_in_the_world_frame() -> None:
+    from depthkit.vehicle.primitives import from_reference, random_reference
+
+    state = RobotState(position=np.array([0.0, 0.0, 2.0]), yaw=1.0, pitch=0.1)
+    rng = np.random.default_rng(3)
+    refs = np.stack([random_reference(rng, 2.0, state) for _ in range(300)])
+    seen = from_reference(refs, state.yaw)  # as the vehicle sees them when it starts to hold them
+    assert np.abs(seen[:, 3]).max() <= np.radians(43.5) + 1e-6
+    elevation = np.arctan2(seen[:, 2], np.hypot(seen[:, 0], seen[:, 1]))
+    assert elevation.max() <= np.radians(29.0) - 0.1 + 1e-6 and elevation.min() >= -np.radians(29.0) - 0.1 - 1e-6
+    assert np.linalg.norm(seen[:, :3], axis=1).max() <= 2.0 + 1e-6
+    same = np.random.default_rng(3)
+    np.testing.assert_array_equal(refs[0], random_reference(same, 2.0, state))

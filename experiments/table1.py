@@ -12,7 +12,7 @@ of 35,000 simulated and 1,000 of 31,000 real frames); the rest trained the seVAE
 the training-side simulated sequences and withheld (objects/thin cleared) on the others; the
 validation side keeps all its labels, so the table is measured the same way.
 
-Usage: python bench/table1.py [--out bench/out/table1] [--worlds 10] [--frames 200] [--epochs 10]
+Usage: python experiments/table1.py [--out experiments/out/table1] [--worlds 10] [--frames 200] [--epochs 10]
        [--labeled-share 1.0] [--models sevae,vae] [--compare CKPT ...]
 """
 
@@ -50,7 +50,7 @@ def withhold_labels(store: Store, train_shards: list[str], share: float) -> list
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="bench/out/table1")
+    ap.add_argument("--out", default="experiments/out/table1")
     ap.add_argument("--worlds", type=int, default=10)
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--epochs", type=int, default=10)

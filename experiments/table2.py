@@ -12,7 +12,7 @@ oracle; a `--explore` share of horizon-long blocks hold random primitives instea
 starts heading within `--heading` degrees of +x, so they visit the states the planner
 meets in flight; `--alternatives K` records K counterfactual primitives per step.
 
-Usage: python bench/table2.py --vae bench/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
+Usage: python experiments/table2.py --vae experiments/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
        [--presets dense] [--pad hold|random] [--fly-only] [--fly-blind]
        [--planner oracle --explore 0.3 --heading 30] [--alternatives 4] [--threshold 0.15 --neighbours 2]
 """
@@ -27,7 +27,6 @@ from typing import Any
 
 from depthkit.episodes.build import build_datapoints, episode_stats
 from depthkit.episodes.collect import CollectConfig, collect_episodes
-from depthkit.geometry import Intrinsics
 from depthkit.navigation.evaluate import Method, evaluate_nav
 from depthkit.navigation.run import NavConfig
 from depthkit.store import create_store
@@ -36,8 +35,8 @@ from depthkit.train.cpn import CPNTrainConfig, train_cpn
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--vae", required=True, help="seVAE checkpoint (e.g. from bench/table1.py)")
-    ap.add_argument("--out", default="bench/out/table2")
+    ap.add_argument("--vae", required=True, help="seVAE checkpoint (e.g. from experiments/table1.py)")
+    ap.add_argument("--out", default="experiments/out/table2")
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--cpn-epochs", type=int, default=40)
     ap.add_argument("--e2e-epochs", type=int, default=8)
@@ -84,13 +83,12 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
         if args.planner:
             from dataclasses import replace
 
-            from depthkit.navigation.policy import PolicyConfig, planner_policy_factory
+            from depthkit.navigation.policy import PolicyConfig, make_planner_policy
 
             vae = None if args.planner == "oracle" else args.vae
             pcfg = PolicyConfig(scorer=args.planner, vae=vae, explore=args.explore, speed=args.speed)
             cfg = replace(cfg, policy=pcfg.describe())
-            fx = Intrinsics.from_fov(store.meta.width, store.meta.height, cfg.hfov_deg).fx
-            policy = planner_policy_factory(pcfg, cfg, store.meta.max_depth_m, fx)
+            policy = make_planner_policy(pcfg, cfg, store)
         collect_episodes(store, cfg, policy=policy)
     dp = build_datapoints(store, name=args.pad, flip=True, pad=args.pad)
     stats = episode_stats(store)

@@ -2,8 +2,9 @@
 
 A checkpoint is a dict with ``format`` (``depthkit.<kind>-checkpoint``, e.g.
 ``depthkit.sevae-checkpoint``), ``version`` and what the trainer put in: for the seVAE
-``epoch`` (epochs completed), ``config`` (the run's config as JSON-like values), ``model``
-and ``optimizer`` state dicts and ``metrics`` (one dict of floats per completed epoch).
+``epoch`` (epochs completed), ``config`` (the run's config as JSON-like values),
+``model_config`` (what builds the model: `depthkit.models.load`), ``model`` and ``optimizer``
+state dicts and ``metrics`` (one dict of floats per completed epoch).
 Loading never unpickles arbitrary objects.
 """
 
@@ -19,7 +20,6 @@ import torch
 from depthkit.errors import InputError
 
 __all__ = [
-    "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
     "MAX_MODEL_SIDE",
     "checkpoint_field",
@@ -36,10 +36,8 @@ MAX_MODEL_SIDE = 4096
 
 
 def checkpoint_format(kind: str = "sevae") -> str:
+    """The ``format`` entry of a checkpoint of `kind` (``sevae`` or ``cpn``)."""
     return f"depthkit.{kind}-checkpoint"
-
-
-CHECKPOINT_FORMAT = checkpoint_format("sevae")
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any], *, kind: str = "sevae") -> Path:

@@ -6,7 +6,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from depthkit.train.plot import line_chart, save_line_chart
+from depthkit.train.curves import line_chart, save_line_chart
 
 
 def test_lines_are_drawn_in_their_colours_and_nans_skipped(tmp_path: Path) -> None:

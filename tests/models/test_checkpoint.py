@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from depthkit.errors import InputError
-from depthkit.train import load_checkpoint, save_checkpoint
+from depthkit.models.checkpoint import load_checkpoint, save_checkpoint
 
 
 def test_round_trip_and_kinds(tmp_path: Path) -> None:

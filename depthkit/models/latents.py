@@ -1,0 +1,221 @@
+"""The seVAE latent means μ of stored frames, kept in their shards: one writer for both kinds.
+
+Frame shards (``depthkit encode``) get ``latent_mu``; episode shards (for the CPN's d') get
+``latent_mu`` and ``latent_mu_flipped``, μ of the mirrored frames. Each is an (n_frames, J)
+float32 array whose ``depthkit`` attribute names the encoder checkpoint (path, SHA-256),
+the model kind, its input size and J. Frames become model input by `depth_to_input`, as
+in training. A shard is rebuilt in the store's ``.staging/`` folder (files hard-linked,
+``zarr.json`` copied) with the new arrays and swapped in by the store's atomic publish:
+readers see it with all its latents or without them.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import zarr
+
+from depthkit.episodes.errors import EpisodeError
+from depthkit.errors import InputError, StoreError
+from depthkit.models.input import depth_to_input
+from depthkit.models.load import load_model
+from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
+from depthkit.models.sevae import SeVAE, SeVAEModelConfig
+from depthkit.progress import make_progress
+from depthkit.store import format as fmt
+from depthkit.store import open_store, publish, stage_copy, staging_dir
+from depthkit.store.ids import file_sha256
+from depthkit.store.store import Shard, Store
+
+__all__ = [
+    "EPISODE_LATENT_ARRAYS",
+    "FLIPPED_LATENT_ARRAY",
+    "LATENT_ARRAY",
+    "encode_frames",
+    "encode_store",
+    "encoder_tags",
+    "ensure_episode_latents",
+    "latents_current",
+    "read_latents",
+    "write_latents",
+]
+
+LATENT_ARRAY = fmt.LATENT_MU
+FLIPPED_LATENT_ARRAY = fmt.LATENT_MU_FLIPPED
+EPISODE_LATENT_ARRAYS = (LATENT_ARRAY, FLIPPED_LATENT_ARRAY)
+CHUNK_FRAMES = 4096  # frames per zarr chunk of a latent array (2 MiB at J = 128)
+
+
+def encoder_tags(checkpoint: str | Path, model: SeVAE, config: SeVAEModelConfig) -> dict[str, Any]:
+    """The ``depthkit`` attribute of latents computed with `model` from `checkpoint`."""
+    size = model.size
+    return {
+        "checkpoint": str(Path(checkpoint).resolve()),
+        "checkpoint_sha256": file_sha256(checkpoint),
+        "model": config.kind,
+        "size": f"{size[0]}x{size[1]}",
+        "latent_dim": model.latent_dim,
+    }
+
+
+def latents_current(shard: Shard, names: Sequence[str], sha256: str) -> bool:
+    """Whether `shard` holds every array of `names`, computed by the checkpoint with `sha256`.
+
+    Episode latents written before the ``depthkit`` attribute carried ``encoder_sha256``."""
+    for name in names:
+        if not shard.has(name):
+            return False
+        attrs = dict(shard.array(name).attrs)
+        tags = attrs.get("depthkit")
+        found = tags.get("checkpoint_sha256") if isinstance(tags, dict) else attrs.get("encoder_sha256")
+        if found != sha256:
+            return False
+    return True
+
+
+def encode_frames(
+    model: SeVAE,
+    shard: Shard,
+    start: int,
+    stop: int,
+    *,
+    flip: bool = False,
+    device: str | torch.device = "cpu",
+    precision: str = "fp32",
+) -> np.ndarray:
+    """μ (stop - start, J) float32 of frames [start, stop) of a shard, optionally mirrored left-right."""
+    names = ["depth", "valid"] if shard.has("valid") else ["depth"]
+    raw = shard.read(names, start, stop)
+    meta = shard.store.meta
+    x = depth_to_input(
+        raw["depth"],
+        raw.get("valid"),
+        depth_unit_m=meta.depth_unit_m,
+        max_depth_m=meta.max_depth_m,
+        size=model.size,
+        flip=flip,
+    )
+    with torch.no_grad(), autocast(precision, device):
+        return model.encode(to_layout(x.to(device))).float().cpu().numpy()
+
+
+def write_latents(
+    store: Store, shard_id: str, values: dict[str, np.ndarray], tags: dict[str, Any], *, root: str = fmt.SHARDS
+) -> None:
+    """Rebuild shard `shard_id` of `root` with the (n_frames, J) arrays `values`, swapped in atomically."""
+    staging = staging_dir(store, shard_id, "latents")
+    try:
+        stage_copy(store.local_path / root / shard_id, staging, set(values))
+        group = zarr.open_group(str(staging), mode="r+")
+        for name, arr in values.items():
+            z = group.create_array(
+                name,
+                shape=arr.shape,
+                chunks=(max(1, min(len(arr), CHUNK_FRAMES)), arr.shape[1]),
+                dtype="float32",
+                dimension_names=("frame", "latent"),
+                attributes={"depthkit": {**tags, "flipped": name == FLIPPED_LATENT_ARRAY}},
+            )
+            z[...] = arr
+        publish(store, staging, shard_id, replace=True, root=root)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def _encode_shards(
+    store: Store,
+    shards: Sequence[Shard],
+    names: Sequence[str],
+    checkpoint: str | Path,
+    *,
+    root: str,
+    batch: int,
+    device: str | torch.device,
+    precision: str,
+    advance: Callable[[int], None] = lambda _n: None,
+) -> Iterator[tuple[str, int]]:
+    """Encode and publish each of `shards`; yields (shard id, frames) as each is published."""
+    model, config = load_model(checkpoint, device)
+    channels_last(model)
+    tags = encoder_tags(checkpoint, model, config)
+    for shard in shards:
+        values = {}
+        for name in names:
+            mus = np.zeros((shard.n_frames, model.latent_dim), np.float32)
+            for start in range(0, shard.n_frames, batch):
+                stop = min(start + batch, shard.n_frames)
+                flip = name == FLIPPED_LATENT_ARRAY
+                mus[start:stop] = encode_frames(
+                    model, shard, start, stop, flip=flip, device=device, precision=precision
+                )
+                advance(stop - start)
+            values[name] = mus
+        write_latents(store, shard.id, values, tags, root=root)
+        yield shard.id, shard.n_frames
+
+
+def encode_store(
+    store: str | Path,
+    checkpoint: str | Path,
+    *,
+    batch: int = 64,
+    device: str | torch.device = "cpu",
+    precision: str = "auto",
+) -> Iterator[tuple[str, int]]:
+    """Encode every committed frame shard; yields (shard id, frames) as each shard is published.
+
+    With bf16 (`depthkit.models.precision`) the latents are computed under autocast and
+    stored as float32, as always."""
+    if batch < 1:
+        raise InputError(f"--batch must be at least 1, got {batch}")
+    precision = resolve_precision(precision, device)
+    st = open_store(store, "a")
+    if not st.is_local:
+        raise StoreError(f"{st.path}: encoding needs a local store (atomic rename)")
+    shards = [st.shard(sid) for sid in st.shard_ids()]
+    yield from _encode_shards(
+        st, shards, [LATENT_ARRAY], checkpoint, root=fmt.SHARDS, batch=batch, device=device, precision=precision
+    )
+
+
+def ensure_episode_latents(store: Store, checkpoint: str | Path, batch: int = 64) -> str:
+    """Make sure every episode shard has both latent arrays from `checkpoint`; returns its sha256."""
+    store.require_writable()
+    ids = store.shard_ids(fmt.EPISODES)
+    if not ids:
+        raise EpisodeError(f"{store.path}: no episodes to encode")
+    sha = file_sha256(checkpoint)
+    shards = [store.shard(sid, fmt.EPISODES) for sid in ids]
+    todo = [s for s in shards if not latents_current(s, EPISODE_LATENT_ARRAYS, sha)]
+    if not todo:
+        return sha
+    with make_progress() as progress:
+        total = len(EPISODE_LATENT_ARRAYS) * sum(s.n_frames for s in todo)
+        task = progress.add_task("encode episode frames", total=total, rate="")
+        for _ in _encode_shards(
+            store,
+            todo,
+            EPISODE_LATENT_ARRAYS,
+            checkpoint,
+            root=fmt.EPISODES,
+            batch=batch,
+            device="cpu",
+            precision="fp32",
+            advance=lambda n: progress.advance(task, n),
+        ):
+            pass
+    return sha
+
+
+def read_latents(store: str | Path, shard_id: str, *, root: str = fmt.SHARDS, name: str = LATENT_ARRAY) -> np.ndarray:
+    """The (n_frames, J) latents `encode_store` (or `ensure_episode_latents`) wrote for one shard."""
+    shard = open_store(store).shard(shard_id, root)
+    if not shard.has(name):
+        raise StoreError(f"{store}/{root}/{shard_id}: no latents; run 'depthkit encode'")
+    return np.asarray(shard.array(name)[:])

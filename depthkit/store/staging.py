@@ -1,0 +1,92 @@
+"""The store's one way to change it: build in ``.staging/``, then `publish` in one rename.
+
+Every writer (new shards, label rewrites, migrations, encodings, datapoint sets) builds
+its result in a fresh folder from `staging_dir` and commits it with `publish`, so a killed
+writer leaves only an invisible staging folder and a reader never sees half a shard.
+`stage_copy` makes the copy of a committed shard that a rewrite starts from: unchanged
+data files are hard-linked (copied where links are impossible), metadata files always
+copied, so the copy is cheap and the old shard stays intact until the swap.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+import zarr
+
+from depthkit.errors import ShardExistsError, StoreError
+from depthkit.store import format as fmt
+from depthkit.store.parking import park_name
+from depthkit.store.store import Store
+
+__all__ = ["publish", "stage_copy", "staging_dir"]
+
+
+def staging_dir(store: Store, shard_id: str, purpose: str, *, create_store_dirs: bool = True) -> Path:
+    """A fresh, unique folder path under the store's ``.staging/`` for building `shard_id`.
+
+    The folder itself is not made (zarr makes it); ``.staging/`` is. With
+    `create_store_dirs` False the store folder must already exist: a store removed meanwhile
+    must not come back half made, so that case raises a `StoreError`.
+    """
+    path = store.local_path / fmt.STAGING / f"{shard_id}.{purpose}.{uuid.uuid4().hex[:12]}"
+    try:
+        path.parent.mkdir(parents=create_store_dirs, exist_ok=True)
+    except FileNotFoundError:
+        raise StoreError(f"{store.path}: the store was removed while a writer opened it") from None
+    return path
+
+
+def stage_copy(src: Path, dst: Path, leave_out: set[str] | frozenset[str] = frozenset()) -> None:
+    """Copy the shard folder `src` to `dst`, leaving out the top-level entries in `leave_out`."""
+    for path in sorted(src.rglob("*")):
+        rel = path.relative_to(src)
+        if rel.parts[0] in leave_out:
+            continue
+        target = dst / rel
+        if path.is_dir():
+            target.mkdir(parents=True, exist_ok=True)
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if path.name == "zarr.json":
+            shutil.copy2(path, target)  # metadata may be rewritten: never share it
+            continue
+        try:
+            os.link(path, target)
+        except OSError:
+            shutil.copy2(path, target)
+
+
+def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: str = fmt.SHARDS) -> None:
+    """Move a complete staging folder to ``<root>/<shard_id>`` atomically.
+
+    Replacing takes two renames: the old shard is parked in ``.staging/`` under a name
+    holding this process's id, then the new one moved in. A writer killed between the two
+    leaves the parked copy, which the next writable open (or ``depthkit check --repair``)
+    moves back (see `depthkit.store.store.recover_parked`). A second writer that commits
+    the same id first wins; this one gets a `ShardExistsError`.
+    """
+    store.materialize()  # a new store appears with its first shard
+    (store.local_path / root).mkdir(exist_ok=True)
+    if not (store.local_path / root / "zarr.json").exists():
+        zarr.open_group(store.group.store, path=root, mode="a")
+    target = store.local_path / root / shard_id
+    old: Path | None = None
+    if target.exists():
+        if not replace:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise ShardExistsError(f"{store.path}: shard {shard_id!r} already exists (use --replace)")
+        old = staging.parent / park_name(shard_id, root)
+        os.rename(target, old)
+    try:
+        os.rename(staging, target)  # atomic; fails if another writer got there first
+    except OSError:
+        if old is not None:
+            os.rename(old, target)
+        shutil.rmtree(staging, ignore_errors=True)
+        raise ShardExistsError(f"{store.path}: shard {shard_id!r} was committed by another writer") from None
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
