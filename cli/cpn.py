@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from cli.common import add_command, say
+from cli.common import StorageOptionArg, add_command, say, storage_options
+from cli.train import NprocArg
 
 __all__ = ["register"]
 
@@ -15,7 +17,7 @@ PRESETS = ("sparse", "medium", "dense")
 
 
 def cpn(
-    store: Annotated[str, typer.Argument(help="Store with episodes and datapoints")],
+    store: Annotated[str, typer.Argument(help="Store (path or URL) with episodes and datapoints")],
     out: Annotated[Path, typer.Option(help="Run directory")],
     datapoints: Annotated[str, typer.Option(help="Datapoint set (see 'depthkit episodes build')")] = "default",
     vae: Annotated[str | None, typer.Option(help="seVAE checkpoint: its frozen encoder gives the latents")] = None,
@@ -25,7 +27,7 @@ def cpn(
     ] = False,
     size: Annotated[str | None, typer.Option(help="End-to-end input HxW, e.g. 135x240")] = None,
     epochs: Annotated[int, typer.Option(help="Epochs in all (--resume: up to)")] = 30,
-    batch: Annotated[int, typer.Option(help="Datapoints per batch")] = 64,
+    batch: Annotated[int, typer.Option(help="Datapoints per step, all processes together")] = 64,
     lr: Annotated[float, typer.Option(help="Adam learning rate")] = 5e-5,
     val: Annotated[float, typer.Option(help="Fraction of episodes for validation")] = 0.2,
     seed: Annotated[int, typer.Option(help="Seed")] = 0,
@@ -33,10 +35,16 @@ def cpn(
     precision: Annotated[
         str, typer.Option(help="auto | fp32 | bf16 autocast (auto: bf16 where it is native)")
     ] = "auto",
+    storage_option: StorageOptionArg = None,
+    nproc: NprocArg = 1,
 ) -> None:
     """Train the CPN on d' (latents, states, action sequences, labels), or the end-to-end baseline."""
     from depthkit.errors import InputError
     from depthkit.train.cpn import CPNTrainConfig, train_cpn
+    from depthkit.train.distributed import is_main_process, relaunch
+
+    if nproc != 1:
+        raise typer.Exit(relaunch(nproc, sys.argv[1:]))
 
     if sum((end_to_end, vae is not None, blind)) != 1:
         raise InputError(
@@ -57,9 +65,11 @@ def cpn(
         blind=blind,
         size=size,
         precision=precision,
+        storage_options=storage_options(storage_option),
     )
     run = train_cpn(cfg, say=say)
-    say(f"checkpoints: {run / 'last.pt'}, {run / 'best.pt'}")
+    if is_main_process():
+        say(f"checkpoints: {run / 'last.pt'}, {run / 'best.pt'}")
 
 
 def nav(

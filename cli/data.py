@@ -7,24 +7,25 @@ from typing import Annotated, Literal, cast
 
 import typer
 
-from cli.common import add_command, is_side, say
+from cli.common import StorageOptionArg, add_command, is_side, say, storage_options
 
 __all__ = ["register"]
 
 
 def split(
-    store: Annotated[str, typer.Argument(help="Store path")],
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
     val: Annotated[float, typer.Option(help="Fraction of frames for validation")] = 0.2,
     seed: Annotated[int, typer.Option(help="Seed of the assignment")] = 0,
     by: Annotated[str, typer.Option(help="sequence (no leaks between sides) or frame")] = "sequence",
     name: Annotated[str, typer.Option(help="Name of the split; several may coexist")] = "default",
     ignore_official: Annotated[bool, typer.Option(help="Ignore NYU's official split")] = False,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Make a deterministic train/val split and keep it in the store."""
     from depthkit.data import make_split, split_table  # torch: imported by the commands that need it
     from depthkit.store import open_store
 
-    s = open_store(store, "a")
+    s = open_store(store, "a", storage_options(storage_option))
     by_value: Literal["sequence", "frame"] = "frame" if by == "frame" else "sequence"
     if by not in ("sequence", "frame"):
         from depthkit.data.errors import DataError
@@ -41,8 +42,8 @@ def split(
 
 
 def export(
-    store: Annotated[str, typer.Argument(help="Store path")],
-    out: Annotated[Path, typer.Argument(help="Output file (hdf5) or folder (zarr)")],
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
+    out: Annotated[Path, typer.Argument(help="Output file (hdf5) or folder (zarr), local")],
     split: Annotated[str, typer.Option(help="Split name")] = "default",
     side: Annotated[str, typer.Option(help="train or val")] = "train",
     format: Annotated[str, typer.Option(help="hdf5 or zarr")] = "hdf5",
@@ -52,6 +53,7 @@ def export(
     p_min: Annotated[int, typer.Option(help="Weighting p_min")] = 40,
     proposals: Annotated[bool, typer.Option("--proposals", help="Weigh proposed thin labels too")] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing export")] = False,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Export one side of a split with depth, valid, weights, instances and index."""
     from depthkit.data import export_split
@@ -63,7 +65,7 @@ def export(
     if not is_side(side):
         raise DataError(f"{out}: --side must be train or val, got {side!r}")
     path = export_split(
-        open_store(store),
+        open_store(store, storage_options=storage_options(storage_option)),
         out,
         split=split,
         side=side,

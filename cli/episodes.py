@@ -8,13 +8,22 @@ from typing import Annotated
 
 import typer
 
-from cli.common import add_command, say
+from cli.common import (
+    SchedulerArg,
+    StorageOptionArg,
+    WorkersArg,
+    add_command,
+    parallel,
+    run_batch,
+    say,
+    storage_options,
+)
 
 __all__ = ["register"]
 
 
 def collect(
-    store: Annotated[str, typer.Argument(help="Store path (created when missing)")],
+    store: Annotated[str, typer.Argument(help="Store path or URL (created when missing)")],
     preset: Annotated[str, typer.Option(help="sparse, medium or dense")] = "dense",
     episodes: Annotated[int, typer.Option(help="Number of episodes")] = 20,
     seed: Annotated[int, typer.Option(help="Seed")] = 0,
@@ -36,6 +45,9 @@ def collect(
     speed: Annotated[float, typer.Option(help="With --planner: commanded speed (m/s)")] = 1.5,
     backend: Annotated[str, typer.Option(help="egl or osmesa")] = "egl",
     replace: Annotated[bool, typer.Option(help="Collect again what exists")] = False,
+    storage_option: StorageOptionArg = None,
+    workers: WorkersArg = None,
+    scheduler: SchedulerArg = None,
 ) -> None:
     """Fly random motion primitives (or the planner) until collision or timeout, recording what the camera saw."""
     from depthkit.episodes.collect import CollectConfig, collect_episodes
@@ -64,7 +76,35 @@ def collect(
     )
     from depthkit.store import create_store  # zarr: only in the commands that open a store
 
-    target = create_store(store, exist_ok=True)
+    on_dask = parallel(workers, scheduler)  # the pair checked before the store is opened
+    target = create_store(store, exist_ok=True, storage_options=storage_options(storage_option))
+    if on_dask:
+        from depthkit.episodes.collect import collect_world, collect_worlds
+
+        tasks = collect_worlds(
+            target,
+            cfg,
+            backend=backend,
+            replace=replace,
+            policy=policy_cfg,
+            storage_options=storage_options(storage_option),
+        )
+        outcomes = run_batch(
+            collect_world,
+            tasks,
+            workers=workers,
+            scheduler=scheduler,
+            label=lambda t: f"world {t.index}",
+            what="world",
+            describe=lambda s: (
+                f"{s['shard']} (already collected)"
+                if s["skipped"]
+                else f"{s['episodes']} episodes, {s['steps']} steps, {s['collisions']} collisions -> {s['shard']}"
+            ),
+        )
+        ids = [o.summary["shard"] for o in outcomes if o.summary]
+        say(f"{len(ids)} episode shard(s) in {store}: {', '.join(ids)}")
+        return
     policy = None
     if policy_cfg is not None:
         from depthkit.navigation.policy import make_planner_policy
@@ -75,7 +115,7 @@ def collect(
 
 
 def build(
-    store: Annotated[str, typer.Argument(help="Store path")],
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
     flip: Annotated[bool, typer.Option(help="Add left-right mirrored datapoints")] = False,
     balance: Annotated[float | None, typer.Option(help="Replicate positives up to this ratio")] = None,
     out: Annotated[str, typer.Option(help="Name of the datapoint set")] = "default",
@@ -83,13 +123,14 @@ def build(
         str, typer.Option(help="Horizon padding after a crash: hold (the last action) or random (per step)")
     ] = "hold",
     seed: Annotated[int, typer.Option(help="Seed of the random padding")] = 0,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Build CPN datapoints (index, action sequences, labels) from the episodes."""
     from depthkit.episodes.build import build_datapoints
     from depthkit.store import open_store
 
     dp = build_datapoints(
-        open_store(store, "a"),
+        open_store(store, "a", storage_options(storage_option)),
         name=out,
         flip=flip,
         balance_ratio=balance,
@@ -100,14 +141,15 @@ def build(
 
 
 def stats(
-    store: Annotated[str, typer.Argument(help="Store path")],
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Episodes, steps, collision rate, lengths, positive ratio."""
     from depthkit.episodes.build import episode_stats
     from depthkit.store import open_store
 
-    s = episode_stats(open_store(store))
+    s = episode_stats(open_store(store, storage_options=storage_options(storage_option)))
     if as_json:
         say(json.dumps(s, indent=2))
         return
@@ -120,16 +162,18 @@ def stats(
 
 
 def plot(
-    store: Annotated[str, typer.Argument(help="Store path")],
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
     out: Annotated[Path, typer.Argument(help="PNG to write")],
     episode: Annotated[int, typer.Option(help="Episode number within the world")] = 0,
     shard: Annotated[str | None, typer.Option(help="Episode shard (world); default the first")] = None,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Top-down map with the trajectory, the collision point and camera frames."""
     from depthkit.episodes.plot import plot_episode
     from depthkit.store import open_store
 
-    say(f"wrote {plot_episode(open_store(store), out, shard_id=shard, episode=episode)}")
+    s = open_store(store, storage_options=storage_options(storage_option))
+    say(f"wrote {plot_episode(s, out, shard_id=shard, episode=episode)}")
 
 
 def register(app: typer.Typer) -> None:

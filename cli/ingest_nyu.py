@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import add_command, say
+from cli.common import SchedulerArg, StorageOptionArg, WorkersArg, add_command, parallel, say, storage_options
 
 __all__ = ["register"]
 
@@ -41,12 +41,26 @@ def nyu(
     far: Annotated[
         FarChoice, typer.Option(help="Depth beyond the store's max: clip to it (valid) or store invalid")
     ] = FarChoice.clip,
+    storage_option: StorageOptionArg = None,
+    workers: WorkersArg = None,
+    scheduler: SchedulerArg = None,
 ) -> None:
     """NYU Depth v2 labeled set: one shard per scene, objects with class names."""
     from depthkit.ingest.nyu import ingest_nyu
 
+    parallel(workers, scheduler)  # the pair checked before the store is opened
     result = ingest_nyu(
-        store, mat, splits=splits, depth=depth.value, fit=fit.value, frames=frames, replace=replace, far=far.value
+        store,
+        mat,
+        splits=splits,
+        depth=depth.value,
+        fit=fit.value,
+        frames=frames,
+        replace=replace,
+        far=far.value,
+        storage_options=storage_options(storage_option),
+        workers=workers,
+        scheduler=scheduler,
     )
     say(
         f"{mat}: {result.scenes} scene(s); wrote {len(result.written)} shard(s), {result.frames} frames; "

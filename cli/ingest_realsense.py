@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import add_command, say
+from cli.common import SchedulerArg, StorageOptionArg, WorkersArg, add_command, parallel, say, storage_options
 
 __all__ = ["register"]
 
@@ -46,6 +46,9 @@ def realsense(
     far: Annotated[
         str, typer.Option(help="Depth beyond the store's max: clip to it (valid) or store invalid")
     ] = "clip",
+    storage_option: StorageOptionArg = None,
+    workers: WorkersArg = None,
+    scheduler: SchedulerArg = None,
 ) -> None:
     """Ingest librealsense / realsense-ros recordings, one shard per recording."""
     from depthkit.ingest.errors import IngestError
@@ -69,9 +72,19 @@ def realsense(
         far=far,  # type: ignore[arg-type]  # checked by IngestOptions.check
     )
     options.check()
+    parallel(workers, scheduler)  # the pair checked before the store is opened
     # a new store appears with its first committed shard, so a failed run leaves none and
     # never deletes one that another process may be writing into
-    results = ingest_many(create_store(store, exist_ok=True), recordings, options, say=say)
+    target = create_store(store, exist_ok=True, storage_options=storage_options(storage_option))
+    results = ingest_many(
+        target,
+        recordings,
+        options,
+        say=say,
+        workers=workers,
+        scheduler=scheduler,
+        storage_options=storage_options(storage_option),
+    )
     done = [r for r in results if not r.skipped and not r.failed]
     failed = [r for r in results if r.failed]
     skipped = len(results) - len(done) - len(failed)

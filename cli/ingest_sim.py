@@ -7,7 +7,16 @@ from typing import Annotated
 
 import typer
 
-from cli.common import add_command, say
+from cli.common import (
+    SchedulerArg,
+    StorageOptionArg,
+    WorkersArg,
+    add_command,
+    parallel,
+    run_batch,
+    say,
+    storage_options,
+)
 
 __all__ = ["register"]
 
@@ -24,7 +33,7 @@ class Backend(StrEnum):
 
 
 def sim(
-    store: Annotated[str, typer.Argument(help="Store path (created if missing)")],
+    store: Annotated[str, typer.Argument(help="Store path or URL (created if missing)")],
     preset: Annotated[Preset, typer.Option(help="Obstacle density (the paper's radii)")] = Preset.medium,
     worlds: Annotated[int, typer.Option(help="Number of worlds, one shard each")] = 1,
     frames_per_world: Annotated[int, typer.Option(help="Frames rendered along a flight through each world")] = 64,
@@ -32,10 +41,41 @@ def sim(
     sensor_noise: Annotated[bool, typer.Option(help="Stereo-like noise, shadows, thin dropouts")] = False,
     backend: Annotated[Backend, typer.Option(help="Offscreen OpenGL backend")] = Backend.egl,
     replace: Annotated[bool, typer.Option(help="Re-render shards that already exist")] = False,
+    storage_option: StorageOptionArg = None,
+    workers: WorkersArg = None,
+    scheduler: SchedulerArg = None,
 ) -> None:
     """Render simulated worlds (depth + instance ids, thin obstacles labeled) into a store."""
     from depthkit.ingest.sim import ingest_sim
 
+    if parallel(workers, scheduler):
+        from depthkit.ingest.common import writable_store
+        from depthkit.ingest.sim import ingest_world, sim_worlds
+
+        tasks = sim_worlds(
+            writable_store(store, storage_options=storage_options(storage_option)),
+            preset.value,
+            worlds,
+            frames_per_world,
+            seed,
+            sensor_noise,
+            backend.value,
+            replace=replace,
+            storage_options=storage_options(storage_option),
+        )
+        outcomes = run_batch(
+            ingest_world,
+            tasks,
+            workers=workers,
+            scheduler=scheduler,
+            label=lambda t: t.name,
+            what="world",
+            describe=lambda s: (
+                f"{s['shard']} (already in the store)" if s["skipped"] else f"{s['frames']} frames -> {s['shard']}"
+            ),
+        )
+        say(f"{len(outcomes)} shard(s) in {store}: {', '.join(o.summary['shard'] for o in outcomes if o.summary)}")
+        return
     ids = ingest_sim(
         store,
         preset=preset.value,
@@ -45,6 +85,7 @@ def sim(
         sensor_noise=sensor_noise,
         backend=backend.value,
         replace=replace,
+        storage_options=storage_options(storage_option),
     )
     say(f"{len(ids)} shard(s) in {store}: {', '.join(ids)}")
 

@@ -1,4 +1,4 @@
-"""``depthkit init | info | check | migrate | preview``."""
+"""``depthkit init | info | check | gc | migrate | preview``."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import add_command, say
+from cli.common import StorageOptionArg, add_command, say, storage_options
 
 __all__ = ["register"]
 
@@ -19,23 +19,32 @@ def init(
     width: Annotated[int, typer.Option(help="Frame width in pixels")] = 480,
     max_depth: Annotated[float, typer.Option(help="Sensor range in metres; farther is invalid")] = 10.0,
     depth_unit: Annotated[float, typer.Option(help="Metres per stored depth unit")] = 0.001,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Create an empty store."""
     from depthkit.store import create_store  # zarr: only in the commands that open a store
 
-    s = create_store(store, height=height, width=width, max_depth_m=max_depth, depth_unit_m=depth_unit)
+    s = create_store(
+        store,
+        height=height,
+        width=width,
+        max_depth_m=max_depth,
+        depth_unit_m=depth_unit,
+        storage_options=storage_options(storage_option),
+    )
     say(f"created {s.path} ({height}x{width}, max depth {max_depth} m)")
 
 
 def info(
     store: Annotated[str, typer.Argument(help="Store path or URL")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Shards, frames per source kind, labeled frames, size on disk."""
     from depthkit.store import open_store
     from depthkit.store.summary import summarize
 
-    summary = summarize(open_store(store))
+    summary = summarize(open_store(store, storage_options=storage_options(storage_option)))
     if as_json:
         say(json.dumps(summary, indent=2))
         return
@@ -60,6 +69,33 @@ def info(
             f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
             "safe to delete when no ingest runs)"
         )
+    for u in summary["unfinished"]:
+        since = "no start time" if u["age_s"] is None else f"started {u['age_s']} s ago"
+        fate = "finishes" if u["state"] == "ready" else "removes"
+        say(f"  {u['path']}: unfinished ({u['state']}, {since}; never read; 'depthkit gc' {fate} it once old)")
+
+
+def gc(
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
+    older_than: Annotated[
+        str, typer.Option("--older-than", help="Only what its writer started at least this long ago: 30s, 15m, 1h, 2d")
+    ] = "1h",
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Only list what would be removed")] = False,
+    storage_option: StorageOptionArg = None,
+) -> None:
+    """Remove what killed writers left (unfinished shards, staging folders), once old enough."""
+    from depthkit.store.gc import gc_store, parse_age
+
+    age = parse_age(older_than)
+    report = gc_store(store, age, dry_run=dry_run, storage_options=storage_options(storage_option))
+    for path in report.finished:
+        say(f"{'would finish' if dry_run else 'finished'} rewrite {path}")
+    for path in report.removed:
+        say(f"{'would remove' if dry_run else 'removed'} {path}")
+    say(
+        f"{report.store}: {len(report.removed)} removed, {len(report.finished)} rewrite(s) finished, "
+        f"{len(report.kept)} younger than {older_than} left alone" + (" (dry run)" if dry_run else "")
+    )
 
 
 def check(
@@ -67,19 +103,27 @@ def check(
     deep: Annotated[bool, typer.Option(help="Decode and checksum every chunk of every frame")] = False,
     repair: Annotated[bool, typer.Option(help="Reinstate shards parked by a killed --replace")] = False,
     workers: Annotated[int, typer.Option(min=1, help="Threads decoding with --deep")] = 2,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Verify every shard against the format; exit 1 when anything is wrong."""
     from depthkit.store.check import check_store
 
-    report = check_store(store, deep=deep, repair=repair, workers=workers)
+    report = check_store(
+        store, deep=deep, repair=repair, workers=workers, storage_options=storage_options(storage_option)
+    )
     say(report.table())
     if not report.ok:
         raise typer.Exit(code=1)
 
 
-def migrate(store: Annotated[str, typer.Argument(help="Store path")]) -> None:
+def migrate(store: Annotated[str, typer.Argument(help="Store path (local)")]) -> None:
     """Upgrade a store to the current format version."""
+    from depthkit.errors import InputError
+    from depthkit.store.location import parse_location
     from depthkit.store.migrate import migrate as run_migrations
+
+    if not parse_location(store).is_local:
+        raise InputError(f"{store}: migrate upgrades local stores (older formats were never written elsewhere)")
 
     passed = run_migrations(store)
     say(f"{store}: migrated from version {passed[0]}" if passed else f"{store}: already at the current version")
@@ -90,19 +134,21 @@ def preview(
     out: Annotated[Path, typer.Argument(help="PNG file to write")],
     n: Annotated[int, typer.Option(help="Number of frames")] = 16,
     shard: Annotated[str | None, typer.Option(help="Only this shard")] = None,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Contact sheet of depth, valid mask and instances (thin ones highlighted)."""
     from depthkit.preview import preview as write_preview  # cv2, scipy: only here
     from depthkit.store import open_store
 
-    path = write_preview(open_store(store), out, n=n, shard_id=shard)
+    path = write_preview(open_store(store, storage_options=storage_options(storage_option)), out, n=n, shard_id=shard)
     say(f"wrote {path}")
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``init``, ``info``, ``check``, ``migrate`` and ``preview`` to `app`."""
+    """Add ``init``, ``info``, ``check``, ``gc``, ``migrate`` and ``preview`` to `app`."""
     add_command(app, "init", init)
     add_command(app, "info", info)
     add_command(app, "check", check)
+    add_command(app, "gc", gc)
     add_command(app, "migrate", migrate)
     add_command(app, "preview", preview)

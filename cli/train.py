@@ -2,22 +2,43 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from cli.common import add_command, is_side, say
+from cli.common import (
+    SchedulerArg,
+    StorageOptionArg,
+    WorkersArg,
+    add_command,
+    is_side,
+    parallel,
+    run_batch,
+    say,
+    storage_options,
+)
 
-__all__ = ["register"]
+__all__ = ["NprocArg", "register"]
+
+NprocArg = Annotated[
+    int,
+    typer.Option(
+        help="Training processes on this machine: runs the command again under torchrun"
+        " (DDP: gloo on CPUs, NCCL on GPUs)"
+    ),
+]
 
 
 def sevae(
-    store: Annotated[str, typer.Argument(help="Store path")],
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
     out: Annotated[Path, typer.Option(help="Run directory (config, metrics, pictures, checkpoints)")],
     split: Annotated[str | None, typer.Option(help="Split name (see 'depthkit split')  [default: default]")] = None,
     epochs: Annotated[int | None, typer.Option(help="Epochs in all (--resume: up to)  [default: 40]")] = None,
-    batch: Annotated[int | None, typer.Option(help="Frames per batch per process  [default: 64]")] = None,
+    batch: Annotated[
+        int | None, typer.Option(help="Frames per step, all processes together (split over --nproc)  [default: 64]")
+    ] = None,
     lr: Annotated[float | None, typer.Option(help="Adam learning rate  [default: 1e-4]")] = None,
     beta: Annotated[float | None, typer.Option(help="KL weight beta, scaled by J/(H*W)  [default: 1]")] = None,
     vanilla: Annotated[bool, typer.Option("--vanilla", help="Unweighted loss (nu = 1): the vanilla VAE")] = False,
@@ -32,11 +53,17 @@ def sevae(
             help="auto | fp32 | bf16 autocast (auto: bf16 where the hardware has bf16 units)  [default: auto]"
         ),
     ] = None,
+    storage_option: StorageOptionArg = None,
+    nproc: NprocArg = 1,
 ) -> None:
     """Train the seVAE (or with --vanilla the vanilla VAE) on the train side of a split.
 
     With --resume the run's own config.json supplies every option not given again."""
     from depthkit.train import SeVAEConfig, resume_config, train_sevae
+    from depthkit.train.distributed import is_main_process, relaunch
+
+    if nproc != 1:
+        raise typer.Exit(relaunch(nproc, sys.argv[1:]))
 
     given = {
         "split": split,
@@ -54,13 +81,15 @@ def sevae(
         changes["vanilla"] = True
     if flip:
         changes["flip"] = True
+    changes["storage_options"] = storage_options(storage_option)
     config = resume_config(out, store=store, **changes) if resume else SeVAEConfig(store=store, out=str(out), **changes)
     result = train_sevae(config, say=say)
-    say(f"checkpoint: {result.checkpoint}")
+    if is_main_process():
+        say(f"checkpoint: {result.checkpoint}")
 
 
 def recon(
-    store: Annotated[str, typer.Argument(help="Store path")],
+    store: Annotated[str, typer.Argument(help="Store path or URL")],
     checkpoint: Annotated[list[Path] | None, typer.Option(help="A model checkpoint (repeatable)")] = None,
     split: Annotated[str, typer.Option(help="Split name")] = "default",
     side: Annotated[str, typer.Option(help="train or val")] = "val",
@@ -72,6 +101,7 @@ def recon(
     rrd: Annotated[
         Path | None, typer.Option(help="Also write input and reconstructions to this .rrd file (depthkit[view])")
     ] = None,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Reconstruction MSE per source group, whole image and thin-obstacle pixels (the paper's Table I)."""
     from contextlib import nullcontext
@@ -84,7 +114,8 @@ def recon(
     if rrd is not None:
         from depthkit.view.recon import record_recon
 
-    with record_recon(store, rrd) if rrd is not None else nullcontext() as recorder:
+    options = storage_options(storage_option)
+    with record_recon(store, rrd, storage_options=options) if rrd is not None else nullcontext() as recorder:
         result = evaluate_recon(
             store,
             split=split,
@@ -95,21 +126,41 @@ def recon(
             size=size,
             say=say,
             on_batch=recorder,
+            storage_options=options,
         )
     for f in [*result.files, *([rrd] if rrd is not None else [])]:
         say(f"wrote {f}")
 
 
 def encode(
-    store: Annotated[str, typer.Argument(help="Store path (local, writable)")],
+    store: Annotated[str, typer.Argument(help="Store path or URL (writable)")],
     checkpoint: Annotated[Path, typer.Option(help="seVAE checkpoint")],
     batch: Annotated[int, typer.Option(help="Frames per forward pass")] = 64,
     precision: Annotated[str, typer.Option(help="auto | fp32 | bf16 autocast")] = "auto",
+    storage_option: StorageOptionArg = None,
+    workers: WorkersArg = None,
+    scheduler: SchedulerArg = None,
 ) -> None:
     """Write each frame's latent mean mu into the store (array 'latent_mu', per shard, atomically)."""
     from depthkit.models.latents import encode_store
 
-    for shard_id, n in encode_store(store, checkpoint, batch=batch, precision=precision):
+    options = storage_options(storage_option)
+    if parallel(workers, scheduler):
+        from depthkit.models.latents import encode_one, encode_tasks
+
+        # one shard per task on the workers' CPUs (a GPU run encodes here, without the flags)
+        tasks = encode_tasks(store, checkpoint, batch=batch, precision=precision, storage_options=options)
+        run_batch(
+            encode_one,
+            tasks,
+            workers=workers,
+            scheduler=scheduler,
+            label=lambda t: t.shard_id,
+            what="shard",
+            describe=lambda s: f"{s['frames']} latents",
+        )
+        return
+    for shard_id, n in encode_store(store, checkpoint, batch=batch, precision=precision, storage_options=options):
         say(f"{shard_id}: {n} latents")
 
 

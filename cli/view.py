@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import add_command, say
+from cli.common import StorageOptionArg, add_command, say, storage_options
 
 __all__ = ["register"]
 
@@ -24,6 +24,7 @@ def view(
     ] = None,
     proposals: Annotated[bool, typer.Option("--proposals", help="Weigh proposed thin labels too")] = False,
     serve: Annotated[bool, typer.Option("--serve", help="Then serve it in the web viewer (until Ctrl-C)")] = False,
+    storage_option: StorageOptionArg = None,
 ) -> None:
     """Per shard: depth with the camera's intrinsics (a point cloud in 3-D), colour, valid mask,
     instances with labels and thin flags, and the seVAE loss weights, on frame and sensor-time
@@ -44,6 +45,7 @@ def view(
             episodes=episodes,
             include_proposals=proposals,
             progress=lambda n: progress.advance(task, n),
+            storage_options=storage_options(storage_option),
         )
     what = "episodes" if episodes is not None else "shards"
     say(f"wrote {out}: {summary.n_frames} frames of {len(summary.frames)} {what}; open it with 'rerun {out}'")

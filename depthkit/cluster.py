@@ -168,15 +168,19 @@ def local_cluster(workers: int) -> Any:
     several clusters (or a real dashboard) can coexist on one machine.
     """
     try:
+        import dask
         from dask.distributed import LocalCluster
     except ImportError:
         raise InputError(f"--workers runs tasks on Dask, which is not installed ({DASK_HINT})") from None
-    return LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
-        silence_logs=logging.ERROR,
-    )
+    # the workers' sampling profiler takes the GIL from the task every few milliseconds, which
+    # slows GIL-bound tasks (world generation, pose sampling) noticeably on a busy machine
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+            silence_logs=logging.ERROR,
+        )

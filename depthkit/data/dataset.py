@@ -65,14 +65,16 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
         with_instances: bool = False,
         cache_blocks: int = 4,
         shard_ids: list[str] | None = None,
+        storage_options: dict[str, Any] | None = None,
     ) -> None:
         self.path = str(store)
+        self.storage_options = dict(storage_options or {})  # how each worker reaches an object store
         self.flip = flip
         self.weights = weights or WeightConfig()
         self.include_proposals = include_proposals
         self.with_instances = with_instances
         self.cache_blocks = cache_blocks
-        s = open_store(self.path)
+        s = open_store(self.path, storage_options=self.storage_options)
         self.meta = s.meta
         if split is None:
             ids = shard_ids if shard_ids is not None else s.shard_ids()
@@ -118,7 +120,7 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
 
     def _open(self) -> Store:
         if self._store is None:
-            self._store = open_store(self.path)
+            self._store = open_store(self.path, storage_options=self.storage_options)
         return self._store
 
     def _thin_ids(self, shard_index: int) -> list[np.ndarray]:

@@ -168,7 +168,9 @@ def make_loader(
         raise DataError(f"unknown loader backend {backend!r} (thread or process)")
     sampler: ShardAwareSampler | DistributedShardAwareSampler
     if distributed:
-        sampler = DistributedShardAwareSampler(dataset, shuffle=shuffle, seed=seed)
+        sampler = DistributedShardAwareSampler(
+            dataset, shuffle=shuffle, seed=seed, streams=max(workers, 1), batch_size=batch_size
+        )
     else:
         sampler = ShardAwareSampler(dataset, shuffle=shuffle, seed=seed, streams=max(workers, 1), batch_size=batch_size)
     sampler.set_epoch(epoch)

@@ -95,7 +95,12 @@ class ShardAwareSampler(Sampler[int]):
 
 
 class DistributedShardAwareSampler(Sampler[int]):
-    """Blocks dealt round-robin to ranks after a shared shuffle; ranks padded to equal length."""
+    """Blocks dealt to ranks after a shared shuffle; ranks padded to equal length.
+
+    Each rank reads only its own blocks, shuffled within windows as `ShardAwareSampler`
+    does, and with `streams` = DataLoader workers each worker only its own. Every rank
+    yields the same number of frames, so all take the same number of steps.
+    """
 
     def __init__(
         self,
@@ -106,6 +111,8 @@ class DistributedShardAwareSampler(Sampler[int]):
         window: int = 3,
         shuffle: bool = True,
         seed: int = 0,
+        streams: int = 1,
+        batch_size: int = 1,
     ) -> None:
         if num_replicas is None or rank is None:
             import torch.distributed as dist
@@ -120,6 +127,9 @@ class DistributedShardAwareSampler(Sampler[int]):
         self.shuffle = shuffle
         self.seed = seed
         self.epoch = 0
+        self.streams = streams
+        self.batch_size = batch_size
+        self._block_of = [dataset.block_of(i) for i in range(len(dataset))]
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -148,4 +158,4 @@ class DistributedShardAwareSampler(Sampler[int]):
             local = [int(i) for b in self.blocks for i in b]
         while len(local) < length:  # pad by repeating, as DistributedSampler does
             local.extend(local[: length - len(local)])
-        return iter(local[:length])
+        return iter(interleave(local[:length], self._block_of, self.streams, self.batch_size))

@@ -3,7 +3,9 @@
 A set lives under ``datapoints/<name>/`` with arrays ``episode`` (position in the attrs'
 ``shards`` list), ``frame``, ``state``, ``actions``, ``labels``, ``flipped``, ``padded``; it
 is written under ``.staging/`` and committed as a shard is (`publish`), so a set is either
-complete or absent, and a killed rebuild leaves the old set or the new one.
+complete or absent, and a killed rebuild leaves the old set or the new one. On an object
+store a set is built in its lease and applied as a shard rewrite is (`depthkit.store.commit`):
+readers skip it while it is swapped in, and `depthkit gc` finishes a killed swap.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from depthkit.episodes.datapoints import (
 )
 from depthkit.episodes.errors import EpisodeError
 from depthkit.store import format as fmt
+from depthkit.store.commit import apply_lease, delete_under, ensure_group, mark_ready, take_lease
 from depthkit.store.staging import publish, staging_dir
 from depthkit.store.store import Store, utc_now
 
@@ -145,17 +148,45 @@ def _write(store: Store, name: str, dp: Datapoints, attrs: dict[str, Any]) -> No
         "created": utc_now(),
         "depthkit_version": __version__,
         "version": EPISODE_VERSION,
+        "complete": True,  # as a shard's: on an object store a set is unlisted while it is swapped
     }
+    if not store.is_local:
+        _write_remote(store, name, dp, meta)
+        return
     staging = staging_dir(store, name, "datapoints")
     grp = zarr.open_group(str(staging), mode="w-")
-    for f in FIELDS:
-        values = getattr(dp, f)
-        arr = grp.create_array(f, shape=values.shape, dtype=values.dtype, chunks=values.shape or (1,))
-        arr[...] = values
+    _fill(grp, dp)
     grp.attrs[fmt.ATTRS_KEY] = meta
     # the store's one commit: a set replaced by a process killed between its two renames is
     # parked, and the next writable open (or `check --repair`) puts it back
     publish(store, staging, name, replace=True, root=fmt.DATAPOINTS)
+
+
+def _fill(grp: zarr.Group, dp: Datapoints) -> None:
+    for f in FIELDS:
+        values = getattr(dp, f)
+        arr = grp.create_array(f, shape=values.shape, dtype=values.dtype, chunks=values.shape or (1,))
+        arr[...] = values
+
+
+def _write_remote(store: Store, name: str, dp: Datapoints, meta: dict[str, Any]) -> None:
+    """Build the set in its lease, mark it ready, then apply it over the old set (if any)."""
+    zs = store.group.store
+    ensure_group(zs, fmt.DATAPOINTS)
+    lease = take_lease(store, fmt.DATAPOINTS, name, "datapoints")
+    try:
+        _fill(zarr.open_group(zs, path=lease, mode="r+"), dp)
+        mark_ready(zs, lease, fmt.DATAPOINTS, name, meta, None)
+    except BaseException:
+        delete_under(zs, lease)
+        raise
+    apply_lease(store, lease)
+
+
+def _listed(group: zarr.Group) -> bool:
+    """False for a set being swapped in on an object store (marked incomplete meanwhile)."""
+    attrs = group.attrs.get(fmt.ATTRS_KEY)
+    return not (isinstance(attrs, dict) and attrs.get("complete") is False)
 
 
 def datapoint_names(store: Store) -> list[str]:
@@ -165,7 +196,7 @@ def datapoint_names(store: Store) -> list[str]:
             return []
         grp = store.group[fmt.DATAPOINTS]
         assert isinstance(grp, zarr.Group)
-        return sorted(grp.group_keys())
+        return sorted(name for name, member in grp.groups() if _listed(member))
 
 
 def load_datapoints(store: Store, name: str = "default") -> tuple[Datapoints, dict[str, Any]]:

@@ -15,6 +15,10 @@ step at which each would first have collided (``alt_reference`` (n, K, 4), ``alt
 (n, K), T when it stays clear): what would have happened, for the same image, had the robot
 chosen otherwise. In simulation that is exact, and it gives the CPN many contrasting
 sequences per rendered image instead of one.
+
+Each world is one unit (`CollectWorld`, `collect_world`): here one after another, or as a
+Dask task (`depthkit.cluster`); a world's episodes depend only on the run's seed and the
+world's index, so the shards are the same bytes either way.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from depthkit.sim.world import PRESETS, World, generate_world, preset_config
 from depthkit.store import ShardWriter, Source
 from depthkit.store import format as fmt
 from depthkit.store.ids import config_sha256, shard_id_for
-from depthkit.store.store import Store
+from depthkit.store.store import Store, StoreMeta
 from depthkit.vehicle.camera import HFOV_DEG, camera_intrinsics
 from depthkit.vehicle.collision import collides, fly_step
 from depthkit.vehicle.dynamics import Robot, RobotConfig, RobotState, Timing
@@ -42,11 +46,14 @@ from depthkit.vehicle.primitives import from_reference, random_reference, to_ref
 
 __all__ = [
     "CollectConfig",
+    "CollectWorld",
     "EpisodeRecord",
     "Policy",
     "PolicyFactory",
     "alternatives",
     "collect_episodes",
+    "collect_world",
+    "collect_worlds",
     "fly_episode",
 ]
 
@@ -179,6 +186,144 @@ def alternatives(
     return refs.astype(np.float32), first
 
 
+@dataclass(frozen=True)
+class CollectWorld:
+    """World `index` of a collection run, to be flown and committed wherever it runs.
+
+    `policy` describes the planner policy (`depthkit.navigation.policy.PolicyConfig`) a task
+    makes for itself; None flies random primitives."""
+
+    store: str
+    cfg: CollectConfig
+    index: int
+    meta: StoreMeta
+    backend: str = "egl"
+    replace: bool = False
+    policy: Any = None
+    storage_options: dict[str, Any] | None = field(default=None, compare=False)
+
+
+def collect_worlds(
+    store: Store,
+    cfg: CollectConfig,
+    *,
+    backend: str = "egl",
+    replace: bool = False,
+    policy: Any = None,
+    storage_options: dict[str, Any] | None = None,
+) -> list[CollectWorld]:
+    """The worlds of a run, one task each (`cfg.episodes_per_world` episodes, the last fewer)."""
+    store.require_writable()
+    n_worlds = -(-cfg.episodes // cfg.episodes_per_world)
+    return [
+        CollectWorld(store.path, cfg, w, store.meta, backend, replace, policy, storage_options) for w in range(n_worlds)
+    ]
+
+
+def _collect_world(
+    store: Store,
+    cfg: CollectConfig,
+    w: int,
+    renderer: Renderer,
+    *,
+    replace: bool,
+    policy: PolicyFactory | None,
+    say: Callable[[str], None] | None = None,
+    advance: Callable[[], None] | None = None,
+) -> dict[str, Any]:
+    """Fly world `w`'s episodes into one episode shard and commit it; its summary."""
+    intr = cfg.intrinsics(store.meta.width, store.meta.height)
+    n_here = min(cfg.episodes_per_world, cfg.episodes - w * cfg.episodes_per_world)
+    world_cfg = preset_config(cfg.preset, seed=cfg.seed * 1000 + w)
+    world = generate_world(world_cfg, name=f"{cfg.preset}-{cfg.seed}-{w}")
+    config = {"collect": cfg.to_dict(), "world": world_cfg.to_dict(), "world_index": w}
+    sha = config_sha256(config)
+    shard_id = shard_id_for("sim", f"episodes-{world.name}", sha)
+    if shard_id in store.shard_ids(fmt.EPISODES) and not replace:
+        if say:
+            say(f"{shard_id}: already collected (use --replace)")
+        return {"shard": shard_id, "episodes": n_here, "steps": 0, "collisions": 0, "skipped": True}
+    seeds = [int(s) for s in np.random.SeedSequence([cfg.seed, w]).generate_state(n_here)]
+    lengths, ends = [], []
+    with ShardWriter(
+        store,
+        shard_id,
+        source=Source("sim", f"depthkit:episodes/{world.name}", sha),
+        sequence=world.name,
+        intrinsics=intr,
+        replace=replace,
+        root=fmt.EPISODES,
+        extra={"config": config, "episode_seeds": seeds},
+    ) as writer:
+        for e, seed in enumerate(seeds):
+
+            def render_pose(pose: np.ndarray, wld: World = world) -> tuple[np.ndarray, np.ndarray]:
+                return renderer.render(wld, pose)
+
+            rng = np.random.default_rng(seed)
+            rec = fly_episode(world, render_pose, cfg, rng, policy=policy(world, rng) if policy else None)
+            for k in range(len(rec)):
+                s = rec.states[k]
+                extra_step = (
+                    {"alt_reference": rec.alt_references[k], "alt_first_hit": rec.alt_first_hit[k]}
+                    if cfg.alternatives
+                    else {}
+                )
+                frame = writer.append(
+                    rec.depth[k],
+                    timestamp_ns=round(k * cfg.timing.action_dt * 1e9),
+                    instances=rec.ids[k],
+                    step={
+                        "state": rec.partial[k],
+                        "action": rec.actions[k],
+                        "reference": rec.references[k],
+                        "collided": np.bool_(rec.collided[k]),
+                        "episode": np.int32(e),
+                        "step": np.int32(k),
+                        "position": s.position.astype(np.float32),
+                        "yaw": np.float32(s.yaw),
+                    }
+                    | extra_step,
+                )
+                present, counts = np.unique(rec.ids[k], return_counts=True)
+                for inst, cnt in zip(present, counts, strict=True):
+                    if inst == 0:
+                        continue
+                    obj = world.object(int(inst))
+                    writer.add_object(
+                        frame,
+                        int(inst),
+                        pixels=int(cnt),
+                        width_m=obj.width_m,
+                        thin=obj.thin,
+                        label=obj.label,
+                    )
+            lengths.append(len(rec))
+            ends.append(rec.end)
+            if advance is not None:
+                advance()
+        writer.set_extra(episodes={"lengths": lengths, "ends": ends})
+        writer.commit()
+    collisions = sum(end == "collision" for end in ends)
+    return {"shard": shard_id, "episodes": n_here, "steps": sum(lengths), "collisions": collisions, "skipped": False}
+
+
+def collect_world(task: CollectWorld) -> dict[str, Any]:
+    """One world as a task where it is scheduled: its own store handle, renderer and policy."""
+    from depthkit.ingest.common import writable_store
+
+    store = writable_store(task.store, task.meta, task.storage_options)
+    policy = None
+    if task.policy is not None:
+        from depthkit.navigation.policy import make_planner_policy
+
+        policy = make_planner_policy(task.policy, task.cfg, store)
+    meta = store.meta
+    intr = task.cfg.intrinsics(meta.width, meta.height)
+    with Renderer(meta.width, meta.height, intr, meta.max_depth_m, backend=task.backend) as renderer:
+        return _collect_world(store, task.cfg, task.index, renderer, replace=task.replace, policy=policy)
+
+
 def collect_episodes(
     store: Store,
     cfg: CollectConfig,
@@ -202,83 +347,20 @@ def collect_episodes(
     try:
         with make_progress() as progress:
             task = progress.add_task("episodes", total=cfg.episodes, rate="")
-            done = 0
             for w in range(n_worlds):
-                world_cfg = preset_config(cfg.preset, seed=cfg.seed * 1000 + w)
-                world = generate_world(world_cfg, name=f"{cfg.preset}-{cfg.seed}-{w}")
-                config = {"collect": cfg.to_dict(), "world": world_cfg.to_dict(), "world_index": w}
-                sha = config_sha256(config)
-                shard_id = shard_id_for("sim", f"episodes-{world.name}", sha)
-                if shard_id in store.shard_ids(fmt.EPISODES) and not replace:
-                    if say:
-                        say(f"{shard_id}: already collected (use --replace)")
-                    done += min(cfg.episodes_per_world, cfg.episodes - done)
-                    progress.update(task, completed=done)
-                    ids.append(shard_id)
-                    continue
-                n_here = min(cfg.episodes_per_world, cfg.episodes - done)
-                seeds = [int(s) for s in np.random.SeedSequence([cfg.seed, w]).generate_state(n_here)]
-                lengths, ends = [], []
-                with ShardWriter(
+                summary = _collect_world(
                     store,
-                    shard_id,
-                    source=Source("sim", f"depthkit:episodes/{world.name}", sha),
-                    sequence=world.name,
-                    intrinsics=intr,
+                    cfg,
+                    w,
+                    renderer,
                     replace=replace,
-                    root=fmt.EPISODES,
-                    extra={"config": config, "episode_seeds": seeds},
-                ) as writer:
-                    for e, seed in enumerate(seeds):
-
-                        def render_pose(pose: np.ndarray, wld: World = world) -> tuple[np.ndarray, np.ndarray]:
-                            return renderer.render(wld, pose)
-
-                        rng = np.random.default_rng(seed)
-                        rec = fly_episode(world, render_pose, cfg, rng, policy=policy(world, rng) if policy else None)
-                        for k in range(len(rec)):
-                            s = rec.states[k]
-                            extra_step = (
-                                {"alt_reference": rec.alt_references[k], "alt_first_hit": rec.alt_first_hit[k]}
-                                if cfg.alternatives
-                                else {}
-                            )
-                            frame = writer.append(
-                                rec.depth[k],
-                                timestamp_ns=round(k * cfg.timing.action_dt * 1e9),
-                                instances=rec.ids[k],
-                                step={
-                                    "state": rec.partial[k],
-                                    "action": rec.actions[k],
-                                    "reference": rec.references[k],
-                                    "collided": np.bool_(rec.collided[k]),
-                                    "episode": np.int32(e),
-                                    "step": np.int32(k),
-                                    "position": s.position.astype(np.float32),
-                                    "yaw": np.float32(s.yaw),
-                                }
-                                | extra_step,
-                            )
-                            present, counts = np.unique(rec.ids[k], return_counts=True)
-                            for inst, cnt in zip(present, counts, strict=True):
-                                if inst == 0:
-                                    continue
-                                obj = world.object(int(inst))
-                                writer.add_object(
-                                    frame,
-                                    int(inst),
-                                    pixels=int(cnt),
-                                    width_m=obj.width_m,
-                                    thin=obj.thin,
-                                    label=obj.label,
-                                )
-                        lengths.append(len(rec))
-                        ends.append(rec.end)
-                        done += 1
-                        progress.advance(task)
-                    writer.set_extra(episodes={"lengths": lengths, "ends": ends})
-                    writer.commit()
-                ids.append(shard_id)
+                    policy=policy,
+                    say=say,
+                    advance=lambda: progress.advance(task),
+                )
+                if summary["skipped"]:
+                    progress.advance(task, summary["episodes"])
+                ids.append(summary["shard"])
     finally:
         renderer.close()
     return ids

@@ -20,6 +20,7 @@ from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -120,6 +121,7 @@ def evaluate_recon(
     say: Callable[[str], None] | None = None,
     on_batch: Callable[[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, torch.Tensor], list[str]], None]
     | None = None,
+    storage_options: dict[str, Any] | None = None,
 ) -> ReconResult:
     """Table I for `checkpoints` (and the FFT) on one side of a split; files under `out`.
 
@@ -138,7 +140,7 @@ def evaluate_recon(
     sizes = {m.size for m in models}
     if len(sizes) > 1:
         raise InputError(f"checkpoints were trained at different sizes {sorted(sizes)}; compare models of one size")
-    meta = open_store(store).meta
+    meta = open_store(store, storage_options=storage_options).meta
     if sizes:
         hw = sizes.pop()
         if size is not None and parse_size(size) != hw:
@@ -147,7 +149,7 @@ def evaluate_recon(
         hw = parse_size(size) if size else (meta.height, meta.width)
     methods = ([FFT] if fft else []) + _method_names(paths, configs)
     # p_min = 0: every labelled thin pixel has nu > 1, so weight > 1 marks the semantic pixels
-    ds = StoreDataset(store, split, side, flip=False, weights=WeightConfig(p_min=0))
+    ds = StoreDataset(store, split, side, flip=False, weights=WeightConfig(p_min=0), storage_options=storage_options)
     loader = make_loader(ds, batch_size=batch, workers=0, shuffle=False)
     sse: dict[tuple[str, str, str], float] = defaultdict(float)
     pix: dict[tuple[str, str, str], int] = defaultdict(int)

@@ -12,12 +12,16 @@ a depth jump), at least `min_pixels` large and narrower than the threshold. They
 as instances whose objects row has label ``proposed`` and ``thin`` false, so nothing that
 reads ``thin`` mistakes them for ground truth; the loss weights use them only when asked
 (`shard_weights(..., include_proposals=True)`). Running it again replaces earlier proposals.
+
+Both work shard by shard (`label_shard`, `propose_shard`); `LabelTask` and `label_one` make
+one shard a Dask task (`depthkit.cluster`) that rewrites it where it runs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -27,9 +31,21 @@ from depthkit.label.errors import LabelError
 from depthkit.label.rewrite import rewrite_labels
 from depthkit.label.weights import PROPOSED_LABEL, is_proposal
 from depthkit.label.width import in_range, measure_width_m
-from depthkit.store.store import Shard, Store
+from depthkit.store.store import Shard, Store, open_store
 
-__all__ = ["DEFAULT_MAX_WIDTH_M", "TRUE_WIDTH_KINDS", "LabelReport", "label_auto", "propose", "thin_candidates"]
+__all__ = [
+    "DEFAULT_MAX_WIDTH_M",
+    "TRUE_WIDTH_KINDS",
+    "LabelReport",
+    "LabelTask",
+    "label_auto",
+    "label_one",
+    "label_shard",
+    "label_tasks",
+    "propose",
+    "propose_shard",
+    "thin_candidates",
+]
 
 DEFAULT_MAX_WIDTH_M = 0.05
 TRUE_WIDTH_KINDS = ("sim",)  # sources whose objects/width_m is the true cross-section
@@ -101,6 +117,28 @@ def _measure_rows(shard: Shard, obj: dict[str, np.ndarray], max_depth_m: float) 
     return pixels, width
 
 
+def label_shard(store: Store, sid: str, max_width_m: float = DEFAULT_MAX_WIDTH_M) -> dict[str, int]:
+    """`label_auto` of one shard: its objects, thin ones and whether its table was rewritten."""
+    shard = store.shard(sid)
+    obj = shard.objects()
+    proposal = is_proposal(obj["label"])
+    pixels, measured = _measure_rows(shard, obj, store.meta.max_depth_m)
+    width = obj["width_m"].astype(np.float32) if shard.kind in TRUE_WIDTH_KINDS else measured
+    with np.errstate(invalid="ignore"):
+        thin = (pixels > 0) & np.isfinite(width) & (width <= np.float32(max_width_m)) & ~proposal
+    new = dict(obj)
+    new["pixels"] = np.where(proposal, obj["pixels"], pixels).astype(np.int32)
+    new["width_m"] = np.where(proposal, obj["width_m"], width).astype(np.float32)
+    new["thin"] = np.where(proposal, obj["thin"].astype(bool), thin)
+    changed = any(
+        not np.array_equal(np.asarray(new[c]), np.asarray(obj[c]), equal_nan=c == "width_m")
+        for c in ("pixels", "width_m", "thin")
+    ) or bool(shard.attrs.get("labeled", False)) != bool(new["thin"].any())
+    if changed:
+        rewrite_labels(store, sid, objects=new)
+    return {"objects": len(obj["frame"]), "thin": int(new["thin"].sum()), "rewritten": int(changed)}
+
+
 def label_auto(
     store: Store,
     max_width_m: float = DEFAULT_MAX_WIDTH_M,
@@ -118,24 +156,7 @@ def label_auto(
     store.require_writable()
     report = LabelReport()
     for sid in _shard_ids(store, shard_id):
-        shard = store.shard(sid)
-        obj = shard.objects()
-        proposal = is_proposal(obj["label"])
-        pixels, measured = _measure_rows(shard, obj, store.meta.max_depth_m)
-        width = obj["width_m"].astype(np.float32) if shard.kind in TRUE_WIDTH_KINDS else measured
-        with np.errstate(invalid="ignore"):
-            thin = (pixels > 0) & np.isfinite(width) & (width <= np.float32(max_width_m)) & ~proposal
-        new = dict(obj)
-        new["pixels"] = np.where(proposal, obj["pixels"], pixels).astype(np.int32)
-        new["width_m"] = np.where(proposal, obj["width_m"], width).astype(np.float32)
-        new["thin"] = np.where(proposal, obj["thin"].astype(bool), thin)
-        changed = any(
-            not np.array_equal(np.asarray(new[c]), np.asarray(obj[c]), equal_nan=c == "width_m")
-            for c in ("pixels", "width_m", "thin")
-        ) or bool(shard.attrs.get("labeled", False)) != bool(new["thin"].any())
-        if changed:
-            rewrite_labels(store, sid, objects=new)
-        report.shards[sid] = {"objects": len(obj["frame"]), "thin": int(new["thin"].sum()), "rewritten": int(changed)}
+        report.shards[sid] = label_shard(store, sid, max_width_m)
         if on_shard is not None:
             on_shard(sid)
     return report
@@ -249,19 +270,70 @@ def propose(
     store.require_writable()
     report = LabelReport()
     for sid in _shard_ids(store, shard_id):
-        shard = store.shard(sid)
-        if shard.kind not in REAL_KINDS:
+        counts = propose_shard(store, sid, max_width_m, min_pixels)
+        if counts is None:
             continue
-        found = _find_proposals(shard, max_width_m, min_pixels)
-        obj = shard.objects()
-        proposal = is_proposal(obj["label"])
-        if found or proposal.any():
-            _write_proposals(store, shard, obj, proposal, found)
-        n_unlabeled = shard.n_frames - int(np.unique(obj["frame"][~proposal]).size)
-        report.shards[sid] = {"frames": n_unlabeled, "proposals": sum(len(w) for _, _, w in found.values())}
+        report.shards[sid] = counts
         if on_shard is not None:
             on_shard(sid)
     return report
+
+
+def propose_shard(
+    store: Store, sid: str, max_width_m: float = DEFAULT_MAX_WIDTH_M, min_pixels: int = 40
+) -> dict[str, int] | None:
+    """`propose` on one shard: its unlabeled frames and proposals; None for a shard not searched."""
+    shard = store.shard(sid)
+    if shard.kind not in REAL_KINDS:
+        return None
+    found = _find_proposals(shard, max_width_m, min_pixels)
+    obj = shard.objects()
+    proposal = is_proposal(obj["label"])
+    if found or proposal.any():
+        _write_proposals(store, shard, obj, proposal, found)
+    n_unlabeled = shard.n_frames - int(np.unique(obj["frame"][~proposal]).size)
+    return {"frames": n_unlabeled, "proposals": sum(len(w) for _, _, w in found.values())}
+
+
+@dataclass(frozen=True)
+class LabelTask:
+    """One shard to label (and, with `propose`, to search for proposals) wherever it runs."""
+
+    store: str
+    shard_id: str
+    max_width_m: float = DEFAULT_MAX_WIDTH_M
+    propose: bool = False
+    min_pixels: int = 40
+    storage_options: dict[str, Any] | None = field(default=None, compare=False)
+
+
+def label_tasks(
+    store: Store,
+    max_width_m: float = DEFAULT_MAX_WIDTH_M,
+    shard_id: str | None = None,
+    *,
+    propose: bool = False,
+    min_pixels: int = 40,
+    storage_options: dict[str, Any] | None = None,
+) -> list[LabelTask]:
+    """One checked task per shard of `store` (or only `shard_id`)."""
+    _check_threshold(max_width_m)
+    if propose and min_pixels < 1:
+        raise LabelError(f"--min-pixels must be at least 1, got {min_pixels}")
+    store.require_writable()
+    return [
+        LabelTask(store.path, sid, max_width_m, propose, min_pixels, storage_options)
+        for sid in _shard_ids(store, shard_id)
+    ]
+
+
+def label_one(task: LabelTask) -> dict[str, int]:
+    """One shard as a task: `label_shard`, then `propose_shard` if asked; the counts of both."""
+    store = open_store(task.store, "a", task.storage_options)
+    counts = label_shard(store, task.shard_id, task.max_width_m)
+    if task.propose:
+        counts |= propose_shard(store, task.shard_id, task.max_width_m, task.min_pixels) or {}
+    return counts
 
 
 # frame -> (flat pixel indices, candidate number 1..n at each, widths_m of the n candidates)

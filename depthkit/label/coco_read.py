@@ -45,6 +45,8 @@ _MAX_RUN_DIGITS = 7  # 7 x 5 bits cover any run of a 65535 x 65535 image
 _NAME = re.compile(r"^(?P<shard>.+)__f(?P<frame>\d+)(?:\.[A-Za-z0-9]+)?$")
 _SHORT = reprlib.Repr()
 _SHORT.maxstring, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxother = 40, 4, 3, 40
+_SHORT.maxlevel, _SHORT.maxlong = 2, 40
+_MAX_SHOWN = 120  # characters of a bad value in an error line
 
 Rle = dict[str, Any]  # pycocotools' compressed RLE: {"size": [h, w], "counts": bytes}
 
@@ -135,6 +137,7 @@ def _check_schema(doc: Any, path: Path) -> None:
         return
     where = _field(error.absolute_path)
     got = _SHORT.repr(error.instance)
+    got = got if len(got) <= _MAX_SHOWN else got[: _MAX_SHOWN - 3] + "..."
     if error.validator == "type":
         what = f"must be of type {error.validator_value}, got {got}"
     elif error.validator == "anyOf" and where.endswith("segmentation"):

@@ -5,12 +5,13 @@ hard-linked (copied where links are not possible), the label arrays are written 
 shard's ``labeled`` attribute is updated, and the result replaces the shard by the store's
 atomic publish. Readers see either the old labels or the new ones; an interrupted rewrite
 leaves the old labels and an invisible staging folder. Linked files are never written to:
-every file this module changes is a fresh file in the staging folder.
+every file this module changes is a fresh file in the staging folder. On an object store
+the new label arrays are built in the shard's rewrite lease and then swapped in
+(`depthkit.store.staging.rewrite_shard`).
 """
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable
 from typing import Any
 
@@ -21,7 +22,7 @@ from depthkit.errors import StoreError
 from depthkit.store import format as fmt
 from depthkit.store.blocks import write_block
 from depthkit.store.schema import validate
-from depthkit.store.staging import publish, stage_copy, staging_dir
+from depthkit.store.staging import rewrite_shard
 from depthkit.store.store import Store
 from depthkit.store.writer import FRAME_CODEC, write_objects
 
@@ -91,30 +92,19 @@ def rewrite_labels(
     the instance maps are written (when the maps' function gathers the table's rows).
     """
     store.require_writable()
-    if not store.is_local:
-        raise StoreError(f"{store.path}: relabeling needs a local store (atomic rename)")
     shard = store.shard(shard_id)
     h, w = store.meta.height, store.meta.width
     if isinstance(instances, np.ndarray) and instances.shape != (shard.n_frames, h, w):
         raise StoreError(
             f"{store.path}/shards/{shard_id}: instances {instances.shape} do not match {(shard.n_frames, h, w)}"
         )
-    root = store.local_path
-    src = root / fmt.SHARDS / shard_id
-    staging = staging_dir(store, shard_id, "relabel")
     replaced = {"objects"} | ({"instances"} if instances is not None else set())
-    try:
-        stage_copy(src, staging, replaced)
-        group = zarr.open_group(str(staging), mode="r+")
+    with rewrite_shard(store, shard_id, replaced, "relabel") as rewrite:
         if instances is not None:
-            _write_instances(shard, group, instances)
+            _write_instances(shard, rewrite.group, instances)
         table = objects() if callable(objects) else objects
-        write_objects(group, table)
+        write_objects(rewrite.group, table)
         attrs = dict(shard.attrs)
         attrs["labeled"] = bool(np.asarray(table["thin"], dtype=bool).any())
         validate(attrs, "store.schema.json", "shard", f"{store.path}/shards/{shard_id}")
-        group.attrs[fmt.ATTRS_KEY] = attrs
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    publish(store, staging, shard_id, replace=True)
+        rewrite.attrs = attrs

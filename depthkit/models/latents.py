@@ -4,21 +4,24 @@ Frame shards (``depthkit encode``) get ``latent_mu``; episode shards (for the CP
 ``latent_mu`` and ``latent_mu_flipped``, μ of the mirrored frames. Each is an (n_frames, J)
 float32 array whose ``depthkit`` attribute names the encoder checkpoint (path, SHA-256),
 the model kind, its input size and J. Frames become model input by `depth_to_input`, as
-in training. A shard is rebuilt in the store's ``.staging/`` folder (files hard-linked,
-``zarr.json`` copied) with the new arrays and swapped in by the store's atomic publish:
-readers see it with all its latents or without them.
+in training. A shard is rebuilt with the new arrays by `rewrite_shard` (locally in the
+store's ``.staging/`` folder, files hard-linked, and swapped in by the atomic publish; on an
+object store in the shard's rewrite lease): readers see it with all its latents or without
+them.
+
+`encode_store` encodes shard after shard here; `EncodeTask` and `encode_one` make one frame
+shard a Dask task (`depthkit.cluster`) that loads the model and publishes where it runs.
 """
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import zarr
 
 from depthkit.episodes.errors import EpisodeError
 from depthkit.errors import InputError, StoreError
@@ -28,16 +31,20 @@ from depthkit.models.precision import autocast, channels_last, resolve_precision
 from depthkit.models.sevae import SeVAE, SeVAEModelConfig
 from depthkit.progress import make_progress
 from depthkit.store import format as fmt
-from depthkit.store import open_store, publish, stage_copy, staging_dir
+from depthkit.store import open_store
 from depthkit.store.ids import file_sha256
+from depthkit.store.staging import rewrite_shard
 from depthkit.store.store import Shard, Store
 
 __all__ = [
     "EPISODE_LATENT_ARRAYS",
     "FLIPPED_LATENT_ARRAY",
     "LATENT_ARRAY",
+    "EncodeTask",
     "encode_frames",
+    "encode_one",
     "encode_store",
+    "encode_tasks",
     "encoder_tags",
     "ensure_episode_latents",
     "latents_current",
@@ -108,12 +115,9 @@ def write_latents(
     store: Store, shard_id: str, values: dict[str, np.ndarray], tags: dict[str, Any], *, root: str = fmt.SHARDS
 ) -> None:
     """Rebuild shard `shard_id` of `root` with the (n_frames, J) arrays `values`, swapped in atomically."""
-    staging = staging_dir(store, shard_id, "latents")
-    try:
-        stage_copy(store.local_path / root / shard_id, staging, set(values))
-        group = zarr.open_group(str(staging), mode="r+")
+    with rewrite_shard(store, shard_id, set(values), "latents", root=root) as rewrite:
         for name, arr in values.items():
-            z = group.create_array(
+            z = rewrite.group.create_array(
                 name,
                 shape=arr.shape,
                 chunks=(max(1, min(len(arr), CHUNK_FRAMES)), arr.shape[1]),
@@ -122,10 +126,6 @@ def write_latents(
                 attributes={"depthkit": {**tags, "flipped": name == FLIPPED_LATENT_ARRAY}},
             )
             z[...] = arr
-        publish(store, staging, shard_id, replace=True, root=root)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
 
 
 def _encode_shards(
@@ -167,6 +167,7 @@ def encode_store(
     batch: int = 64,
     device: str | torch.device = "cpu",
     precision: str = "auto",
+    storage_options: dict[str, Any] | None = None,
 ) -> Iterator[tuple[str, int]]:
     """Encode every committed frame shard; yields (shard id, frames) as each shard is published.
 
@@ -175,13 +176,68 @@ def encode_store(
     if batch < 1:
         raise InputError(f"--batch must be at least 1, got {batch}")
     precision = resolve_precision(precision, device)
-    st = open_store(store, "a")
-    if not st.is_local:
-        raise StoreError(f"{st.path}: encoding needs a local store (atomic rename)")
+    st = open_store(store, "a", storage_options)
     shards = [st.shard(sid) for sid in st.shard_ids()]
     yield from _encode_shards(
         st, shards, [LATENT_ARRAY], checkpoint, root=fmt.SHARDS, batch=batch, device=device, precision=precision
     )
+
+
+@dataclass(frozen=True)
+class EncodeTask:
+    """One frame shard to encode with `checkpoint` wherever it runs (the checkpoint's path is
+    one the workers can read)."""
+
+    store: str
+    shard_id: str
+    checkpoint: str
+    batch: int = 64
+    device: str = "cpu"
+    precision: str = "fp32"
+    storage_options: dict[str, Any] | None = field(default=None, compare=False)
+
+
+def _writable_store(store: str | Path, storage_options: dict[str, Any] | None) -> Store:
+    return open_store(store, "a", storage_options)  # any store: `rewrite_shard` commits without rename too
+
+
+def encode_tasks(
+    store: str | Path,
+    checkpoint: str | Path,
+    *,
+    batch: int = 64,
+    device: str = "cpu",
+    precision: str = "auto",
+    storage_options: dict[str, Any] | None = None,
+) -> list[EncodeTask]:
+    """One checked task per committed frame shard of `store`, as `encode_store` would encode them."""
+    if batch < 1:
+        raise InputError(f"--batch must be at least 1, got {batch}")
+    if not Path(checkpoint).is_file():
+        raise InputError(f"{checkpoint}: no such checkpoint")
+    precision = resolve_precision(precision, device)
+    st = _writable_store(store, storage_options)
+    ckpt = str(Path(checkpoint).resolve())
+    return [EncodeTask(st.path, sid, ckpt, batch, device, precision, storage_options) for sid in st.shard_ids()]
+
+
+def encode_one(task: EncodeTask) -> dict[str, Any]:
+    """One shard as a task: the model loaded here, its latents published; shard id and frames."""
+    st = _writable_store(task.store, task.storage_options)
+    shard = st.shard(task.shard_id)
+    done = dict(
+        _encode_shards(
+            st,
+            [shard],
+            [LATENT_ARRAY],
+            task.checkpoint,
+            root=fmt.SHARDS,
+            batch=task.batch,
+            device=task.device,
+            precision=task.precision,
+        )
+    )
+    return {"shard": task.shard_id, "frames": done[task.shard_id]}
 
 
 def ensure_episode_latents(store: Store, checkpoint: str | Path, batch: int = 64) -> str:

@@ -6,6 +6,8 @@ indices. With ``deep`` every chunk is fetched, its CRC32C checked and its frames
 and the two promises readers rely on are checked per frame: depth is 0 exactly where
 ``valid`` is false, and every instance id in a map has its row in the objects table.
 ``repair`` reinstates shards parked by a killed ``--replace``; it changes nothing else.
+Uncommitted shards (a writer at work, or one killed on an object store) are never read:
+they are noted, not checked, and ``depthkit gc`` removes them.
 """
 
 from __future__ import annotations
@@ -181,10 +183,6 @@ def _check_shard(
     store: Store, root: str, sid: str, group: zarr.Group, deep: bool, pool: ThreadPoolExecutor
 ) -> ShardReport:
     report = ShardReport(f"{root}/{sid}")
-    attrs = cast(dict[str, Any], group.attrs.get(fmt.ATTRS_KEY, {}))
-    if attrs.get("complete") is not True:
-        report.problems.append("not committed (no 'complete: true'): a writer without atomic rename died")
-        return report
     try:
         shard = Shard(store, sid, group, root)
     except StoreError as exc:
@@ -254,11 +252,16 @@ def _check_datapoints(store: Store, name: str, group: zarr.Group, episodes: dict
 
 
 def check_store(
-    path: str | os.PathLike[str], *, deep: bool = False, repair: bool = False, workers: int = 2
+    path: str | os.PathLike[str],
+    *,
+    deep: bool = False,
+    repair: bool = False,
+    workers: int = 2,
+    storage_options: dict[str, Any] | None = None,
 ) -> CheckReport:
     """Check the store at `path` (see the module's docstring); `repair` needs a writable store."""
     spath = str(path)
-    store = open_store(spath, "r")
+    store = open_store(spath, "r", storage_options)
     report = CheckReport(spath, deep)
     if repair and store.is_local:
         try:
@@ -272,14 +275,24 @@ def check_store(
     stale = store.stale_staging()
     if stale:
         report.notes.append(f"{len(stale)} unfinished folder(s) in {fmt.STAGING}/ from killed writers (never read)")
+    unfinished = store.unfinished()
+    if unfinished:
+        report.notes.append(
+            f"{len(unfinished)} unfinished shard(s) or rewrite(s) from writers at work or killed (never read; "
+            "'depthkit gc' removes them once old): " + ", ".join(u.path for u in unfinished[:5])
+        )
     episodes: dict[str, int] = {}
     with ThreadPoolExecutor(max(1, workers), thread_name_prefix="depthkit-check") as pool:
         for root in (fmt.SHARDS, fmt.EPISODES):
             for sid, group in _members(store, root):
+                if cast(dict[str, Any], group.attrs.get(fmt.ATTRS_KEY, {})).get("complete") is not True:
+                    continue  # uncommitted: listed in the notes above, never read
                 row = _check_shard(store, root, sid, group, deep, pool)
                 report.rows.append(row)
                 if root == fmt.EPISODES and row.ok:
                     episodes[sid] = row.frames
     for name, group in _members(store, fmt.DATAPOINTS):
+        if cast(dict[str, Any], group.attrs.get(fmt.ATTRS_KEY, {})).get("complete") is False:
+            continue  # being swapped in on an object store: in the notes above
         report.rows.append(_check_datapoints(store, name, group, episodes))
     return report

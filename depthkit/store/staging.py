@@ -6,6 +6,10 @@ writer leaves only an invisible staging folder and a reader never sees half a sh
 `stage_copy` makes the copy of a committed shard that a rewrite starts from: unchanged
 data files are hard-linked (copied where links are impossible), metadata files always
 copied, so the copy is cheap and the old shard stays intact until the swap.
+
+`rewrite_shard` is the way to replace some arrays of a committed shard on any store: on a
+local one through a staging copy and `publish`, on an object store through the shard's
+rewrite lease (`depthkit.store.commit`).
 """
 
 from __future__ import annotations
@@ -13,16 +17,21 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zarr
 
 from depthkit.errors import ShardExistsError, StoreError
 from depthkit.store import format as fmt
+from depthkit.store.commit import apply_lease, delete_under, mark_ready, take_lease
 from depthkit.store.parking import park_name
 from depthkit.store.store import Store
 
-__all__ = ["publish", "stage_copy", "staging_dir"]
+__all__ = ["ShardRewrite", "publish", "rewrite_shard", "stage_copy", "staging_dir"]
 
 
 def staging_dir(store: Store, shard_id: str, purpose: str, *, create_store_dirs: bool = True) -> Path:
@@ -90,3 +99,49 @@ def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: 
         raise ShardExistsError(f"{store.path}: shard {shard_id!r} was committed by another writer") from None
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+@dataclass
+class ShardRewrite:
+    """A rewrite in progress: write the new arrays into `group`, set `attrs` to the new attributes."""
+
+    group: zarr.Group
+    attrs: dict[str, Any]
+
+
+@contextmanager
+def rewrite_shard(
+    store: Store, shard_id: str, replaced: set[str], purpose: str, *, root: str = fmt.SHARDS
+) -> Iterator[ShardRewrite]:
+    """Replace the arrays (or groups) `replaced` of a committed shard; committed when the block ends.
+
+    Readers see the old shard or the new one. Locally the new one is a staging copy
+    published by rename; on an object store it is built in the shard's lease and applied
+    (the shard is unlisted while its arrays are swapped). An error in the block discards
+    the new arrays and leaves the shard as it was.
+    """
+    store.require_writable()
+    if store.is_local:
+        shard = store.shard(shard_id, root)
+        staging = staging_dir(store, shard_id, purpose)
+        try:
+            stage_copy(store.local_path / root / shard_id, staging, replaced)
+            rewrite = ShardRewrite(zarr.open_group(str(staging), mode="r+"), dict(shard.attrs))
+            yield rewrite
+            rewrite.group.attrs[fmt.ATTRS_KEY] = rewrite.attrs
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        publish(store, staging, shard_id, replace=True, root=root)
+        return
+    zs = store.group.store
+    lease = take_lease(store, root, shard_id, purpose)  # first: while it is held no one swaps the shard
+    try:
+        shard = store.shard(shard_id, root)
+        rewrite = ShardRewrite(zarr.open_group(zs, path=lease, mode="r+"), dict(shard.attrs))
+        yield rewrite
+        mark_ready(zs, lease, root, shard_id, rewrite.attrs, sorted(replaced))
+    except BaseException:
+        delete_under(zs, lease)
+        raise
+    apply_lease(store, lease)

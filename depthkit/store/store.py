@@ -21,12 +21,15 @@ from typing import Any, Literal, cast
 
 import numpy as np
 import zarr
+from zarr.core.sync import sync
 
 from depthkit import __version__
 from depthkit.errors import StoreError, StoreNotFoundError, StoreVersionError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
 from depthkit.store.blocks import EncodedBlock, read_block, read_encoded_block, read_frames
+from depthkit.store.commit import Unfinished, create_group, ensure_group, remove_group, unfinished
+from depthkit.store.location import Location, parse_location, zarr_store
 from depthkit.store.parking import Parked, park_name, parked_shards, recover_parked
 from depthkit.store.schema import validate
 
@@ -192,7 +195,10 @@ class Shard:
 
     def nbytes_stored(self) -> int:
         if not _is_local(self.store.path):
-            return 0
+            try:
+                return int(sync(self.store.group.store.getsize_prefix(f"{self.root}/{self.id}")))
+            except (NotImplementedError, OSError):
+                return 0
         root = _local_path(self.store.path) / self.root / self.id
         return sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
 
@@ -200,8 +206,17 @@ class Shard:
 class Store:
     """A depthkit store. Use `open_store` / `create_store` rather than this constructor."""
 
-    def __init__(self, path: str, group: zarr.Group, meta: StoreMeta, mode: Mode, pending: Path | None = None) -> None:
+    def __init__(
+        self,
+        path: str,
+        group: zarr.Group,
+        meta: StoreMeta,
+        mode: Mode,
+        pending: Path | None = None,
+        location: Location | None = None,
+    ) -> None:
         self.path = path
+        self.location = location or parse_location(path)  # with the storage options it was opened with
         self.group = group
         self.meta = meta
         self.mode = mode
@@ -353,9 +368,16 @@ class Store:
             trash.parent.mkdir(parents=True, exist_ok=True)
             os.rename(base / root / shard_id, trash)
             shutil.rmtree(trash, ignore_errors=True)
-        else:
-            shards = zarr.open_group(self.group.store, path=root, mode="r+")
-            del shards[shard_id]
+        else:  # unlisted first, then deleted; a killed removal is left for 'depthkit gc'
+            remove_group(self.group.store, f"{root}/{shard_id}")
+
+    def unfinished(self) -> list[Unfinished]:
+        """Shards a writer claimed and did not commit, and rewrite leases (object stores): never read.
+
+        Killed writers leave them where there is no atomic rename; `depthkit gc` removes
+        them (and finishes ready rewrites) once older than an age.
+        """
+        return unfinished(self)
 
     def stale_staging(self) -> list[str]:
         """Shards left under construction by killed writers (invisible to readers), parked ones excluded."""
@@ -405,29 +427,33 @@ def _read_meta(path: str, group: zarr.Group) -> StoreMeta:
     )
 
 
-def open_store(path: str | os.PathLike[str], mode: Mode = "r", storage_options: dict[str, Any] | None = None) -> Store:
-    """Open an existing store; mode "r" never modifies it."""
-    spath = str(path)
-    if _is_local(spath):
+def open_store(
+    path: str | os.PathLike[str] | Location, mode: Mode = "r", storage_options: dict[str, Any] | None = None
+) -> Store:
+    """Open an existing store, a folder or an object-store URL; mode "r" never modifies it."""
+    location = parse_location(path, storage_options)
+    spath = str(path) if location.is_local and not isinstance(path, Location) else location.url
+    if location.is_local:
         local = _local_path(spath)
         if not (local / "zarr.json").is_file():
             what = "not a depthkit store (no zarr.json)" if local.exists() else "no such store"
             raise StoreNotFoundError(f"{spath}: {what}")
+    target: Any = spath if location.is_local else zarr_store(location, read_only=mode == "r")
     try:
-        group = zarr.open_group(spath, mode="r" if mode == "r" else "r+", storage_options=storage_options)
+        group = zarr.open_group(target, mode="r" if mode == "r" else "r+")
     except (FileNotFoundError, zarr.errors.GroupNotFoundError):
         raise StoreNotFoundError(f"{spath}: no such store") from None
     except (ValueError, KeyError) as exc:
         raise StoreError(f"{spath}: not a readable zarr v3 group ({exc})") from None
     meta = _read_meta(spath, group)
-    if mode == "a" and _is_local(spath):
+    if mode == "a" and location.is_local:
         with contextlib.suppress(OSError):  # best effort: `check --repair` reports what it cannot do
             recover_parked(_local_path(spath))
-    return Store(spath, group, meta, mode)
+    return Store(spath, group, meta, mode, location=location)
 
 
 def create_store(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | Location,
     *,
     height: int = fmt.DEFAULT_HEIGHT,
     width: int = fmt.DEFAULT_WIDTH,
@@ -437,7 +463,8 @@ def create_store(
     storage_options: dict[str, Any] | None = None,
 ) -> Store:
     """Create a new store, or open an existing one when `exist_ok` (its geometry wins)."""
-    spath = str(path)
+    location = parse_location(path, storage_options)
+    spath = str(path) if location.is_local and not isinstance(path, Location) else location.url
     if height < 1 or width < 1:
         raise StoreError(f"{spath}: height and width must be positive, got {height}x{width}")
     if depth_unit_m <= 0 or max_depth_m <= 0:
@@ -454,11 +481,24 @@ def create_store(
         raise StoreError(f"{spath}: exists and is not empty; choose a new path")
     meta = StoreMeta(height, width, depth_unit_m, max_depth_m)
     attrs = meta.to_attrs() | {"created": utc_now(), "depthkit_version": __version__}
-    if not _is_local(spath):
-        group = zarr.open_group(spath, mode="w-", attributes={fmt.ATTRS_KEY: attrs}, storage_options=storage_options)
-        group.create_group(fmt.SHARDS)
-        return Store(spath, group, meta, "a")
+    if not location.is_local:
+        return _create_remote(location, attrs, meta, exist_ok)
     return _create_local(spath, attrs, meta, exist_ok)
+
+
+def _create_remote(location: Location, attrs: dict[str, Any], meta: StoreMeta, exist_ok: bool) -> Store:
+    """Create the store's root ``zarr.json`` by a conditional create: of two creators one makes it.
+
+    The other opens it (`exist_ok`) or gets a `StoreError`, as for local stores. The root's
+    attributes are complete in that one object, so a store is never seen half made.
+    """
+    zs = zarr_store(location)
+    if not create_group(zs, "", attrs):
+        if exist_ok:
+            return open_store(location, "a")
+        raise StoreError(f"{location.url}: a store already exists there")
+    ensure_group(zs, fmt.SHARDS)
+    return Store(location.url, zarr.open_group(zs, mode="r+"), meta, "a", location=location)
 
 
 def _create_local(spath: str, attrs: dict[str, Any], meta: StoreMeta, exist_ok: bool) -> Store:

@@ -59,6 +59,8 @@ def summarize(store: Store) -> dict[str, Any]:
         "bytes_on_disk": stored,
         "compression_ratio": round(raw / stored, 2) if stored else None,
         "stale_staging": store.stale_staging(),
+        # claimed, never committed (object stores) and rewrite leases: 'depthkit gc' removes them
+        "unfinished": [u.to_dict() for u in store.unfinished()],
         "parked": [
             {
                 "shard": f"{p.root}/{p.shard_id}",

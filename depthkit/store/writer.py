@@ -4,8 +4,9 @@ A writer owns its whole shard: it builds it in ``.staging/`` under a unique name
 whole zarr shards of 64 frames at a time (zarr corrupts data silently when two writers
 touch one shard file), and commits it by one ``rename`` into ``shards/``. A killed writer
 leaves only an invisible staging folder. The shard's attributes, with ``complete: true``,
-are written last, so stores without an atomic rename (object storage) can honour the same
-marker.
+are written last, which is how object stores, without an atomic rename, commit: there the
+writer claims the shard's name first and builds it in place (``--replace``: in the shard's
+rewrite lease), as `depthkit.store.commit` describes.
 """
 
 from __future__ import annotations
@@ -26,6 +27,16 @@ from depthkit.errors import InputError, ShardExistsError, StoreError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
 from depthkit.store.blocks import write_block
+from depthkit.store.commit import (
+    apply_lease,
+    claim_shard,
+    copy_under,
+    delete_under,
+    ensure_group,
+    lease_path,
+    mark_ready,
+    take_lease,
+)
 from depthkit.store.schema import validate
 from depthkit.store.staging import publish, staging_dir
 from depthkit.store.store import Store, utc_now
@@ -157,9 +168,24 @@ class ShardWriter:
                 shutil.rmtree(self._staging_path, ignore_errors=True)
                 self._pool.shutdown(wait=False)
                 raise
-        else:  # no atomic rename: build in place, the "complete" marker comes last
+        else:  # no atomic rename: claim the name, build in place, the "complete" marker comes last
             self._staging_path = None
-            self._group = zarr.open_group(store.group.store, path=f"{root}/{shard_id}", mode="w")
+            self._prefix = self._claim(store, root, shard_id, replace)
+            self._group = zarr.open_group(store.group.store, path=self._prefix, mode="r+")
+
+    def _claim(self, store: Store, root: str, shard_id: str, replace: bool) -> str:
+        """On an object store: the group this writer builds in, claimed before any data is written."""
+        zs = store.group.store
+        try:
+            ensure_group(zs, root)
+            if replace:
+                return take_lease(store, root, shard_id, "replace")
+            if not claim_shard(zs, f"{root}/{shard_id}", "write"):
+                raise ShardExistsError(f"{store.path}: shard {shard_id!r} is already there, committed or being written")
+        except BaseException:
+            self._pool.shutdown(wait=False)
+            raise
+        return f"{root}/{shard_id}"
 
     # -- appending ----------------------------------------------------------------------
     @property
@@ -318,11 +344,50 @@ class ShardWriter:
         self._attrs["n_frames"] = self._n
         self._attrs["labeled"] = any(self._objects.thin)
         validate(self._attrs, "store.schema.json", "shard", f"{self.store.path}/{self.root}/{self.shard_id}")
+        if self._staging_path is None:
+            self._commit_in_place()
+            return self.shard_id
         self._group.attrs[fmt.ATTRS_KEY] = self._attrs  # the commit marker comes last
         self._closed = True
-        if self._staging_path is not None:
-            publish(self.store, self._staging_path, self.shard_id, replace=self.replace, root=self.root)
+        publish(self.store, self._staging_path, self.shard_id, replace=self.replace, root=self.root)
         return self.shard_id
+
+    def _commit_in_place(self) -> None:
+        """Commit on an object store: the marker on the claimed shard, or the lease applied.
+
+        An id bound late (`set_source`) or a ``replace`` decided late means the data sit
+        elsewhere than the final name: they are copied there (by the server, on S3) first.
+        """
+        zs = self.store.group.store
+        target = f"{self.root}/{self.shard_id}"
+        try:
+            if self._prefix == target:  # claimed at the start: nothing else can be there
+                self._group.attrs[fmt.ATTRS_KEY] = self._attrs  # the commit marker comes last
+                self._closed = True
+                return
+            if not self.replace:
+                if not claim_shard(zs, target, "write"):
+                    raise ShardExistsError(
+                        f"{self.store.path}: shard {self.shard_id!r} was committed by another writer"
+                    )
+                copy_under(zs, self._prefix, target)
+                zarr.open_group(zs, path=target, mode="r+").attrs[fmt.ATTRS_KEY] = self._attrs
+                delete_under(zs, self._prefix)
+                self._closed = True
+                return
+            lease = lease_path(self.root, self.shard_id)
+            if self._prefix != lease:
+                take_lease(self.store, self.root, self.shard_id, "replace")
+                copy_under(zs, self._prefix, lease)
+                delete_under(zs, self._prefix)
+                self._prefix = lease
+            mark_ready(zs, lease, self.root, self.shard_id, self._attrs, None)
+            self._closed = True  # from here the rewrite is finished by this writer or by 'depthkit gc'
+            apply_lease(self.store, lease)
+        except BaseException:
+            if not self._closed:
+                self.abort()
+            raise
 
     def abort(self) -> None:
         """Discard everything written so far."""
@@ -332,10 +397,8 @@ class ShardWriter:
         self._pool.shutdown(wait=True, cancel_futures=True)
         if self._staging_path is not None:
             shutil.rmtree(self._staging_path, ignore_errors=True)
-        else:
-            shards = zarr.open_group(self.store.group.store, path=self.root, mode="r+")
-            if self.shard_id in shards:
-                del shards[self.shard_id]
+        else:  # only what this writer claimed: never a shard another writer commits
+            delete_under(self.store.group.store, self._prefix)
 
     def __enter__(self) -> ShardWriter:
         return self

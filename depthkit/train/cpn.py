@@ -8,6 +8,12 @@ BCE, precision, recall, F1 at 0.5, ROC-AUC), ``last.pt`` and ``best.pt``. ``prec
 ``bf16`` runs the forward pass under bf16 autocast (``auto``: where the hardware multiplies
 bf16 natively); the loss, Adam's state and the checkpoints stay fp32, and the end-to-end
 ResNet-8 runs channels-last (`depthkit.models.precision`).
+
+Under ``torchrun`` every rank holds the datapoints (they are small) and takes its share of
+each global batch of ``batch`` datapoints in the one-process order; DDP averages the
+weighted gradients (`depthkit.train.distributed`), so the run follows the one-process run
+up to rounding (and, end-to-end, per-rank batch norm). Rank 0 encodes missing latents before
+the others read them, validates and writes.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import hashlib
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +43,7 @@ from depthkit.store import format as fmt
 from depthkit.store import open_store
 from depthkit.store.schema import validate
 from depthkit.train.curves import save_line_chart
+from depthkit.train.distributed import Ranks, process_group
 from depthkit.train.errors import TrainingError
 
 __all__ = [
@@ -66,6 +73,13 @@ class CPNTrainConfig:
     size: str | None = None  # end-to-end input size, e.g. "135x240"; default the store's
     blind: bool = False  # ablation: the latent input is zeros, so only state and actions inform it
     precision: str = "auto"  # auto | fp32 | bf16 autocast (loss, optimiser and checkpoints fp32)
+    # how an object-store `store` is reached: never written to config.json or checkpoints
+    storage_options: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        del out["storage_options"]
+        return out
 
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> CPNTrainConfig:
@@ -111,13 +125,21 @@ def step_metrics(probs: np.ndarray, labels: np.ndarray) -> dict[str, list[float]
 BLIND_LATENT = 128  # the latent width a blind CPN is built with (the seVAE's J)
 
 
-def latent_datapoints(store_path: str, datapoints: str, vae: str | None) -> dict[str, np.ndarray]:
+def latent_datapoints(
+    store_path: str,
+    datapoints: str,
+    vae: str | None,
+    storage_options: dict[str, Any] | None = None,
+    *,
+    encode: bool = True,
+) -> dict[str, np.ndarray]:
     """d' as arrays: latent (m, J), state, actions, labels, and the episode key of each row.
 
-    Without `vae` the latents are zeros (the blind ablation) and the store is only read.
+    Without `vae` the latents are zeros (the blind ablation) and the store is only read;
+    with ``encode=False`` the latents must be in the store already.
     """
-    store = open_store(store_path, "a" if vae else "r")
-    if vae:
+    store = open_store(store_path, "a" if vae and encode else "r", storage_options)
+    if vae and encode:
         ensure_episode_latents(store, vae)
     dp, attrs = load_datapoints(store, datapoints)
     shards = [store.shard(sid, fmt.EPISODES) for sid in attrs["shards"]]
@@ -142,9 +164,11 @@ def latent_datapoints(store_path: str, datapoints: str, vae: str | None) -> dict
     }
 
 
-def image_datapoints(store_path: str, datapoints: str, size: tuple[int, int] | None) -> dict[str, np.ndarray]:
+def image_datapoints(
+    store_path: str, datapoints: str, size: tuple[int, int] | None, storage_options: dict[str, Any] | None = None
+) -> dict[str, np.ndarray]:
     """d with images: every referenced episode frame once, as model input at `size`; rows index them."""
-    store = open_store(store_path)
+    store = open_store(store_path, storage_options=storage_options)
     dp, attrs = load_datapoints(store, datapoints)
     meta = store.meta
     size = size or (meta.height, meta.width)
@@ -188,6 +212,7 @@ class _Inputs:
             self.latent = torch.from_numpy(arrays["latent"]).float()
 
     def __call__(self, rows: torch.Tensor) -> torch.Tensor:
+        """Inputs for `rows` (a CPU index), on the CPU."""
         if not self.end_to_end:
             return self.latent[rows]
         img = self.images[self.index[rows]].float()
@@ -209,11 +234,17 @@ def validation_mask(keys: np.ndarray, val: float, seed: int) -> np.ndarray:
 
 
 def _forward(
-    model: torch.nn.Module, inputs: _Inputs, data: dict[str, torch.Tensor], rows: torch.Tensor, precision: str
+    model: torch.nn.Module,
+    inputs: _Inputs,
+    data: dict[str, torch.Tensor],
+    rows: torch.Tensor,
+    precision: str,
+    device: torch.device,
 ) -> torch.Tensor:
-    """Logits (B, T) in fp32 for the datapoints `rows`, the forward pass at `precision`."""
-    with autocast(precision):
-        logits = model(to_layout(inputs(rows)), data["state"][rows], data["actions"][rows])
+    """Logits (B, T) in fp32 on `device` for the datapoints `rows`, the forward pass at `precision`."""
+    x, state, actions = (t.to(device) for t in (inputs(rows), data["state"][rows], data["actions"][rows]))
+    with autocast(precision, device):
+        logits = model(to_layout(x), state, actions)
     return logits.float()
 
 
@@ -224,22 +255,36 @@ def _predict(
     idx: np.ndarray,
     chunk: int,
     precision: str = "fp32",
+    device: torch.device = torch.device("cpu"),  # noqa: B008 (an immutable default)
 ) -> np.ndarray:
     model.eval()
     out = []
     with torch.no_grad():
         for k in range(0, len(idx), chunk):
             b = torch.from_numpy(idx[k : k + chunk])
-            out.append(torch.sigmoid(_forward(model, inputs, data, b, precision)).numpy())
+            out.append(torch.sigmoid(_forward(model, inputs, data, b, precision, device)).cpu().numpy())
     model.train()
     return np.concatenate(out) if out else np.zeros((0, data["labels"].shape[1]))
 
 
 def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) -> Path:
-    """Train per `config`; returns the run directory."""
-    say = say or (lambda _m: None)
+    """Train per `config`; returns the run directory. Under torchrun: on every rank, together.
+
+    The CPN trains on the CPU (its batches are small), so several ranks meet over gloo."""
+    with process_group(use_cuda=False) as ranks:
+        return _train(config, say or _silent, ranks)
+
+
+def _silent(_message: str) -> None:
+    return None
+
+
+def _train(config: CPNTrainConfig, say: Callable[[str], None], ranks: Ranks) -> Path:
+    if not ranks.is_main:
+        say = _silent
+    device = ranks.device
     run = Path(config.out)
-    validate(asdict(config), "cpn-config.schema.json", None, str(run / "config.json"))
+    validate(config.to_json(), "cpn-config.schema.json", None, str(run / "config.json"))
     if not config.resume and ((run / "last.pt").exists() or (run / "config.json").exists()):
         raise TrainingError(f"{run}: already holds a run; pass --resume to continue it or choose a new --out")
     size: tuple[int, int] | None = None
@@ -247,7 +292,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
         raise TrainingError(f"{run}: --blind trains on state and actions only: give neither --vae nor --end-to-end")
     if config.end_to_end:
         size = parse_size(config.size) if config.size else None
-        arrays = image_datapoints(config.store, config.datapoints, size)
+        arrays = image_datapoints(config.store, config.datapoints, size, config.storage_options)
         size = tuple(arrays["images"].shape[-2:])
         model_config: dict[str, Any] = CPNConfig().to_dict()
     else:
@@ -255,7 +300,10 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
             raise TrainingError(
                 f"{run}: --vae CKPT is needed (or --end-to-end for the baseline, --blind for the ablation)"
             )
-        arrays = latent_datapoints(config.store, config.datapoints, config.vae)
+        if config.vae and ranks.is_main:
+            ensure_episode_latents(open_store(config.store, "a", config.storage_options), config.vae)
+        ranks.barrier()  # the latents are in the store before any rank reads them
+        arrays = latent_datapoints(config.store, config.datapoints, config.vae, config.storage_options, encode=False)
         model_config = CPNConfig(latent=arrays["latent"].shape[1]).to_dict()
     is_val = validation_mask(arrays["episode_key"], config.val, config.seed)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
@@ -263,9 +311,9 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
         raise TrainingError(f"{config.store}: datapoints {config.datapoints!r} leave nothing to train on")
     inputs = _Inputs(arrays)
     data = {k: torch.from_numpy(np.ascontiguousarray(arrays[k])).float() for k in ("state", "actions", "labels")}
-    precision = resolve_precision(config.precision)
+    precision = resolve_precision(config.precision, device)
     torch.manual_seed(config.seed)
-    model = make_cpn(config.end_to_end, size, model_config)
+    model = make_cpn(config.end_to_end, size, model_config).to(device)
     if config.end_to_end:
         channels_last(model)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
@@ -279,31 +327,41 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
         metrics = list(state["metrics"])
         start_epoch = int(state["epoch"])
         torch.set_rng_state(state["torch_rng"])
-    run.mkdir(parents=True, exist_ok=True)
-    (run / "config.json").write_text(json.dumps(asdict(config), indent=2))
+    net = ranks.wrap(model)
+    ranks.barrier()  # every rank has checked --out and read last.pt before rank 0 writes
+    if ranks.is_main:
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "config.json").write_text(json.dumps(config.to_json(), indent=2))
     base_rate = float(data["labels"][torch.from_numpy(train_idx)].mean())
     best = math.inf
     with make_progress() as progress:
-        task = progress.add_task("train cpn", total=config.epochs, rate="")
+        task = progress.add_task("train cpn", total=config.epochs, rate="", visible=ranks.is_main)
         progress.update(task, completed=start_epoch)
         for epoch in range(start_epoch, config.epochs):
             gen = torch.Generator().manual_seed(config.seed * 1000 + epoch)
             order = train_idx[torch.randperm(len(train_idx), generator=gen).numpy()]
-            total = 0.0
+            total, count = 0.0, 0.0
             for k in range(0, len(order), config.batch):
-                b = torch.from_numpy(order[k : k + config.batch])
-                loss = cpn_loss(_forward(model, inputs, data, b, precision), data["labels"][b])
-                if not torch.isfinite(loss):
+                mine, weight = ranks.share(order[k : k + config.batch])  # all of it on one rank
+                b = torch.from_numpy(mine)
+                loss = cpn_loss(_forward(net, inputs, data, b, precision, device), data["labels"][b].to(device))
+                if not ranks.all_finite(loss):
                     raise TrainingError(
                         f"{run}: loss became {float(loss)} at epoch {epoch + 1}; the last good checkpoint is {last}"
                     )
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                (loss if weight == 1.0 else loss * weight).backward()
                 opt.step()
-                total += float(loss.detach()) * len(b)
-            row: dict[str, float] = {"epoch": epoch + 1, "train_bce": total / len(order)}
+                if weight > 0:
+                    total += float(loss.detach()) * len(b)
+                    count += len(b)
+            total, count = ranks.sum([total, count])
+            row: dict[str, float] = {"epoch": epoch + 1, "train_bce": total / count}
+            if not ranks.is_main:  # rank 0 validates and writes; the others go on to the next epoch
+                metrics.append(row)
+                continue
             if len(val_idx):
-                probs = _predict(model, inputs, data, val_idx, 256 if config.end_to_end else 4096, precision)
+                probs = _predict(model, inputs, data, val_idx, 256 if config.end_to_end else 4096, precision, device)
                 labels = arrays["labels"][val_idx]
                 per = step_metrics(probs, labels)
                 const = step_metrics(np.full_like(probs, base_rate), labels)["bce"]
@@ -324,7 +382,7 @@ def train_cpn(config: CPNTrainConfig, say: Callable[[str], None] | None = None) 
             metrics.append(row)
             state = {
                 "epoch": epoch + 1,
-                "config": asdict(config),
+                "config": config.to_json(),
                 "model_config": model_config,
                 "end_to_end": config.end_to_end,
                 "blind": config.blind,

@@ -2,8 +2,9 @@
 
 One readable loop: build the loaders, the model and Adam, then per epoch train, evaluate on
 the split's val side, write metrics, pictures and a checkpoint. Rank 0 writes; under
-``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in DDP (gloo on CPU, NCCL on GPU) and
-each rank reads its own shard blocks.
+``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in DDP (gloo on CPU, NCCL on GPU),
+each rank reads its own shard blocks and ``batch`` is the global batch, ``batch / ranks``
+frames per rank (`depthkit.train.distributed`).
 
 Run directory::
 
@@ -23,7 +24,10 @@ Reproducibility: the torch RNG (the reparameterisation noise, and the flip augme
 the loader's workers, which are seeded from it) is reset from (seed, epoch, rank) at the
 start of every epoch, the training loader is made anew each epoch (its workers start from
 that state) and the sampler's order depends on (seed, epoch) only. ``resume`` therefore
-continues bit-for-bit, on one device, with any number of workers.
+continues bit-for-bit with any number of workers, on one device or on as many ranks as
+before. With several ranks each batch holds frames of every rank's own blocks, and each rank
+draws its own noise: the losses follow a one-process run of the same global batch closely,
+not bit-for-bit.
 """
 
 from __future__ import annotations
@@ -34,13 +38,12 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import torch.distributed as dist
 from torch import nn
 
 from depthkit.data.dataset import StoreDataset
@@ -55,6 +58,7 @@ from depthkit.progress import make_progress
 from depthkit.store import open_store
 from depthkit.store.schema import validate
 from depthkit.train.curves import save_line_chart
+from depthkit.train.distributed import Ranks, process_group
 from depthkit.train.errors import TrainingError
 from depthkit.viz import colorize_depth, colorize_heat, grid, label_tile, outline, save_png
 
@@ -96,9 +100,14 @@ class SeVAEConfig:
     resume: bool = False
     flip: bool = False  # mirror training images at random (an augmentation the paper does not use)
     precision: str = "auto"  # auto | fp32 | bf16 (autocast; loss, optimiser and checkpoints fp32)
+    # how an object-store `store` is reached (endpoint, credentials): given again on --resume,
+    # never written to config.json or checkpoints
+    storage_options: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        del out["storage_options"]
+        return out
 
     def model_config(self) -> SeVAEModelConfig:
         """What builds this run's model (the size resolved)."""
@@ -120,45 +129,12 @@ class TrainResult:
     metrics: list[dict[str, float]]
 
 
-# -- distributed -----------------------------------------------------------------------------
-
-
-def _dist_env() -> tuple[int, int, int]:
-    """(rank, world size, local rank) from torchrun's environment; (0, 1, 0) without it."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return 0, 1, 0
-    return int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0"))
-
-
-def _device(local_rank: int) -> torch.device:
-    if torch.cuda.is_available():
-        torch.cuda.set_device(local_rank)
-        return torch.device("cuda", local_rank)
-    return torch.device("cpu")
-
-
-def _all_finite(loss: torch.Tensor, distributed: bool) -> bool:
-    ok = torch.isfinite(loss.detach()).to(torch.float32).reshape(1)
-    if distributed:
-        dist.all_reduce(ok, op=dist.ReduceOp.MIN)
-    return bool(ok.item() > 0)
-
-
-def _reduce_sums(values: list[float], device: torch.device, distributed: bool) -> list[float]:
-    if not distributed:
-        return values
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    dist.all_reduce(t)
-    return [float(v) for v in t.tolist()]
-
-
 # -- config ---------------------------------------------------------------------------------
 
 
 def _resolve(config: SeVAEConfig) -> SeVAEConfig:
     """Fill in the size from the store and check the values; validated against the schema."""
-    store = open_store(config.store)
+    store = open_store(config.store, storage_options=config.storage_options)
     size = config.size or f"{store.meta.height}x{store.meta.width}"
     h, w = parse_size(size)
     if h > store.meta.height or w > store.meta.width:
@@ -188,7 +164,7 @@ def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:
         raise InputError(f"{run}: nothing to resume (no config.json)")
     saved = SeVAEConfig.from_json(json.loads(saved_path.read_text()))
     for f in fields(SeVAEConfig):
-        if f.name in RESUMABLE or f.name in ("store", "out"):
+        if f.name in RESUMABLE or f.name in ("store", "out", "storage_options"):
             continue
         if f.name == "size" and config.size is None:
             continue
@@ -206,6 +182,7 @@ def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:
         resume=True,
         store=config.store,
         out=config.out,
+        storage_options=config.storage_options,
     )
 
 
@@ -259,12 +236,12 @@ def _evaluate(
     model: nn.Module,
     loader: Any,
     size: tuple[int, int],
-    device: torch.device,
+    ranks: Ranks,
     beta: float,
     vanilla: bool,
-    distributed: bool,
     precision: str = "fp32",
 ) -> tuple[float, float, float]:
+    device = ranks.device
     model.eval()
     sums = [0.0, 0.0, 0.0, 0.0]
     with torch.no_grad():
@@ -281,7 +258,7 @@ def _evaluate(
                 sums[2] + float(terms.kl) * n,
                 sums[3] + n,
             ]
-    total, recon, kl, count = _reduce_sums(sums, device, distributed)
+    total, recon, kl, count = ranks.sum(sums)
     model.train()
     if count == 0:
         return math.nan, math.nan, math.nan
@@ -291,20 +268,11 @@ def _evaluate(
 def train_sevae(config: SeVAEConfig, say: Callable[[str], None] | None = None) -> TrainResult:
     """Train per `config`; returns the run directory and its metrics. Raises `TrainingError`
     on a NaN or inf loss, leaving the previous epoch's checkpoint in place."""
-    rank, world, local_rank = _dist_env()
-    distributed = world > 1
-    if distributed and not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
-    try:
-        return _train(config, say or (lambda _m: None), rank, world, local_rank, distributed)
-    finally:
-        if distributed and dist.is_initialized():
-            dist.destroy_process_group()
+    with process_group() as ranks:
+        return _train(config, say or _silent, ranks)
 
 
-def _train(
-    config: SeVAEConfig, say: Callable[[str], None], rank: int, world: int, local_rank: int, distributed: bool
-) -> TrainResult:
+def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> TrainResult:
     run = Path(config.out)
     if config.resume:
         config = _resume_config(config, run)
@@ -313,9 +281,9 @@ def _train(
     config = _resolve(config)
     if config.epochs < 1 or config.batch < 1 or config.lr <= 0:
         raise InputError(f"epochs, batch and lr must be positive (got {config.epochs}, {config.batch}, {config.lr})")
-    device = _device(local_rank)
+    device, distributed, is_main = ranks.device, ranks.distributed, ranks.is_main
+    local_batch = ranks.local_batch(config.batch)
     size = parse_size(config.size or "")
-    is_main = rank == 0
     if not is_main:
         say = _silent
 
@@ -335,43 +303,49 @@ def _train(
         start_epoch = int(state["epoch"])
         metrics = [dict(m) for m in state["metrics"]]
         say(f"resuming {run} after epoch {start_epoch}")
+    ranks.barrier()  # every rank has read config.json and checked --out before rank 0 writes
     if is_main:
         run.mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
-    net: nn.Module = model
-    if distributed:
-        net = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
+    net = ranks.wrap(model)
 
-    train_ds = StoreDataset(config.store, config.split, "train", flip=config.flip)
+    train_ds = StoreDataset(
+        config.store, config.split, "train", flip=config.flip, storage_options=config.storage_options
+    )
     val_ds: StoreDataset | None = None
     if config.split is not None:  # without a split every frame is a training frame
         try:
-            val_ds = StoreDataset(config.store, config.split, "val", flip=False)
+            val_ds = StoreDataset(config.store, config.split, "val", flip=False, storage_options=config.storage_options)
         except DataError:
             val_ds = None
     val_loader = (
         None
         if val_ds is None
         else make_loader(
-            val_ds, batch_size=config.batch, workers=0, shuffle=False, seed=config.seed, distributed=distributed
+            val_ds, batch_size=local_batch, workers=0, shuffle=False, seed=config.seed, distributed=distributed
         )
     )
-    show_ds = val_ds if val_ds is not None else StoreDataset(config.store, config.split, "train", flip=False)
+    show_ds = (
+        val_ds
+        if val_ds is not None
+        else StoreDataset(config.store, config.split, "train", flip=False, storage_options=config.storage_options)
+    )
     show = [show_ds[i] for i in _montage_frames(show_ds)] if is_main else []
     say(
         f"training {'vanilla VAE' if config.vanilla else 'seVAE'} at {config.size} on {len(train_ds)} frames"
-        f"{'' if val_ds is None else f' (val {len(val_ds)})'}, {world} process(es), {device}, {precision}"
+        f"{'' if val_ds is None else f' (val {len(val_ds)})'}, {ranks.world} process(es)"
+        f" ({local_batch} of each batch of {config.batch} frames per process), {device}, {precision}"
     )
 
     last = run / LAST
     with make_progress() as progress:
         task = progress.add_task("epoch", total=None, rate="", visible=is_main)
         for epoch in range(start_epoch, config.epochs):
-            torch.manual_seed(_epoch_seed(config.seed, epoch, rank))
+            torch.manual_seed(_epoch_seed(config.seed, epoch, ranks.rank))
             # a fresh loader per epoch: its workers are seeded from the RNG just reset
             train_loader = make_loader(
                 train_ds,
-                batch_size=config.batch,
+                batch_size=local_batch,
                 workers=config.workers,
                 shuffle=True,
                 seed=config.seed,
@@ -388,7 +362,7 @@ def _train(
                     logits, mu, logvar = net(to_layout(x))
                 nu = None if config.vanilla else weight
                 terms = sevae_loss(logits.float(), x, valid, nu, mu.float(), logvar.float(), config.beta)
-                if not _all_finite(terms.total, distributed):
+                if not ranks.all_finite(terms.total):
                     raise TrainingError(_nan_message(run, last, metrics, float(terms.total.detach()), epoch, step))
                 optimizer.zero_grad(set_to_none=True)
                 terms.total.backward()
@@ -400,14 +374,14 @@ def _train(
                     sums[2] + float(terms.kl.detach()) * n,
                     sums[3] + n,
                 ]
-                fps = sums[3] * world / max(time.perf_counter() - t0, 1e-9)
+                fps = sums[3] * ranks.world / max(time.perf_counter() - t0, 1e-9)
                 progress.update(task, advance=1, rate=f"loss {sums[0] / sums[3]:.1f} · {fps:.0f} frames/s")
             seconds = time.perf_counter() - t0
-            total, recon, kl, count = _reduce_sums(sums, device, distributed)
+            total, recon, kl, count = ranks.sum(sums)
             v_total, v_recon, v_kl = (
                 (math.nan, math.nan, math.nan)
                 if val_loader is None
-                else _evaluate(net, val_loader, size, device, config.beta, config.vanilla, distributed, precision)
+                else _evaluate(net, val_loader, size, ranks, config.beta, config.vanilla, precision)
             )
             row = {
                 "epoch": float(epoch + 1),

@@ -90,12 +90,17 @@ class ReconRecorder:
 
 @contextmanager
 def record_recon(
-    store: str | os.PathLike[str], out: str | os.PathLike[str], *, limit: int = 64
+    store: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    limit: int = 64,
+    storage_options: dict[str, Any] | None = None,
 ) -> Iterator[ReconRecorder]:
     """A `ReconRecorder` for `store`'s depth range, closed at the end; a failed run leaves no file."""
     from depthkit.store import open_store
 
-    recorder = ReconRecorder(out, open_store(store).meta.max_depth_m, limit=limit)
+    meta = open_store(store, storage_options=storage_options).meta
+    recorder = ReconRecorder(out, meta.max_depth_m, limit=limit)
     try:
         yield recorder
     except BaseException:

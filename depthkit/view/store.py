@@ -283,13 +283,14 @@ def view_store(
     weights: WeightConfig | None = None,
     include_proposals: bool = False,
     progress: Callable[[int], None] | None = None,
+    storage_options: dict[str, Any] | None = None,
 ) -> ViewSummary:
     """Write the `.rrd` view of a store's frame shards, or with `episodes` of its collision episodes.
 
     `frames` (``START:STOP``) picks frames within each shard, `episodes` (``START:STOP``,
     ``all``) episodes within each episode shard; `shards` restricts either to those ids.
     """
-    s = open_store(store)
+    s = open_store(store, storage_options=storage_options)
     summary = ViewSummary(str(out))
     if episodes is not None:
         from depthkit.view.episodes import log_episodes

@@ -9,6 +9,7 @@ from depthkit.label import PROPOSED_LABEL, LabelError, label_auto, propose, rewr
 from depthkit.label import rewrite as rewrite_module
 from depthkit.samples.frames import synthetic_frames
 from depthkit.store import ShardWriter, Source, create_store, open_store
+from depthkit.store import staging as staging_module
 from tests.conftest import tree_digest
 from tests.label.helpers import INTR, SHA, synthetic_store
 
@@ -199,7 +200,7 @@ def test_killed_before_publish_leaves_old_labels(tmp_path: Path, monkeypatch: py
     def killed(*args: object, **kwargs: object) -> None:
         raise KeyboardInterrupt  # the process dies with the new labels staged, unpublished
 
-    monkeypatch.setattr(rewrite_module, "publish", killed)
+    monkeypatch.setattr(staging_module, "publish", killed)
     with pytest.raises(KeyboardInterrupt):
         rewrite_labels(
             store,
