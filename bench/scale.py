@@ -40,8 +40,8 @@ from pathlib import Path
 from typing import Any
 
 from depthkit.cluster import error_line, failed, local_cluster, run_tasks
-from depthkit.ingest.common import writable_store
 from depthkit.ingest.sim import ingest_world, sim_worlds
+from depthkit.store import writable_store
 
 REGION = "us-east-1"
 

@@ -80,13 +80,14 @@ def collect(
     target = create_store(store, exist_ok=True, storage_options=storage_options(storage_option))
     if on_dask:
         from depthkit.episodes.collect import collect_world, collect_worlds
+        from depthkit.navigation.policy import planner_policy_maker
 
         tasks = collect_worlds(
             target,
             cfg,
             backend=backend,
             replace=replace,
-            policy=policy_cfg,
+            policy=planner_policy_maker(policy_cfg) if policy_cfg is not None else None,
             storage_options=storage_options(storage_option),
         )
         outcomes = run_batch(

@@ -49,8 +49,8 @@ def sim(
     from depthkit.ingest.sim import ingest_sim
 
     if parallel(workers, scheduler):
-        from depthkit.ingest.common import writable_store
         from depthkit.ingest.sim import ingest_world, sim_worlds
+        from depthkit.store import writable_store
 
         tasks = sim_worlds(
             writable_store(store, storage_options=storage_options(storage_option)),

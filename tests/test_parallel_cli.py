@@ -94,6 +94,16 @@ def test_episodes_collect_same_bytes_on_the_cluster(tmp_path: Path, scheduler: s
     assert a and a == b
 
 
+def test_episodes_collect_with_the_planner_on_the_cluster(tmp_path: Path, scheduler: str) -> None:
+    """Each task builds its own planner from the run's settings: the same episodes as here."""
+    args = ["--preset", "sparse", "--episodes", "2", "--per-world", "1", "--timeout", "1.0", "--seed", "3"]
+    args += ["--planner", "oracle", "--explore", "0.5"]
+    ok(["episodes", "collect", str(tmp_path / "a.zarr"), *args])
+    ok(["episodes", "collect", str(tmp_path / "b.zarr"), *args, "--scheduler", scheduler])
+    a, b = shard_bytes(tmp_path / "a.zarr", "episodes"), shard_bytes(tmp_path / "b.zarr", "episodes")
+    assert a and a == b
+
+
 def test_label_auto_same_bytes_on_the_cluster(tmp_path: Path, scheduler: str) -> None:
     first = synthetic_store(tmp_path / "a.zarr", "rec0", n=3, kind="realsense", labels=True)
     synthetic_store(tmp_path / "a.zarr", "rec1", n=2, kind="realsense", seed=1, store=first)

@@ -35,7 +35,7 @@ from depthkit.progress import make_progress
 from depthkit.sim.poses import camera_matrix
 from depthkit.sim.render import Renderer
 from depthkit.sim.world import PRESETS, World, generate_world, preset_config
-from depthkit.store import ShardWriter, Source
+from depthkit.store import ShardWriter, Source, writable_store
 from depthkit.store import format as fmt
 from depthkit.store.ids import config_sha256, shard_id_for
 from depthkit.store.store import Store, StoreMeta
@@ -50,6 +50,7 @@ __all__ = [
     "EpisodeRecord",
     "Policy",
     "PolicyFactory",
+    "PolicyMaker",
     "alternatives",
     "collect_episodes",
     "collect_world",
@@ -61,6 +62,8 @@ __all__ = [
 Policy = Callable[[int, RobotState, np.ndarray], np.ndarray]
 # a fresh policy for each episode, in its world, with the episode's generator
 PolicyFactory = Callable[[World, np.random.Generator], Policy]
+# makes a run's policy factory where a task runs, from the run's config and the task's store
+PolicyMaker = Callable[["CollectConfig", Store], PolicyFactory]
 
 
 @dataclass(frozen=True)
@@ -190,8 +193,9 @@ def alternatives(
 class CollectWorld:
     """World `index` of a collection run, to be flown and committed wherever it runs.
 
-    `policy` describes the planner policy (`depthkit.navigation.policy.PolicyConfig`) a task
-    makes for itself; None flies random primitives."""
+    `policy` makes the policy a task flies, from the run's config and the task's store
+    (`depthkit.navigation.policy.planner_policy_maker`: picklable, so each worker builds its
+    own planner); None flies random primitives."""
 
     store: str
     cfg: CollectConfig
@@ -199,7 +203,7 @@ class CollectWorld:
     meta: StoreMeta
     backend: str = "egl"
     replace: bool = False
-    policy: Any = None
+    policy: PolicyMaker | None = None
     storage_options: dict[str, Any] | None = field(default=None, compare=False)
 
 
@@ -209,7 +213,7 @@ def collect_worlds(
     *,
     backend: str = "egl",
     replace: bool = False,
-    policy: Any = None,
+    policy: PolicyMaker | None = None,
     storage_options: dict[str, Any] | None = None,
 ) -> list[CollectWorld]:
     """The worlds of a run, one task each (`cfg.episodes_per_world` episodes, the last fewer)."""
@@ -310,14 +314,8 @@ def _collect_world(
 
 def collect_world(task: CollectWorld) -> dict[str, Any]:
     """One world as a task where it is scheduled: its own store handle, renderer and policy."""
-    from depthkit.ingest.common import writable_store
-
     store = writable_store(task.store, task.meta, task.storage_options)
-    policy = None
-    if task.policy is not None:
-        from depthkit.navigation.policy import make_planner_policy
-
-        policy = make_planner_policy(task.policy, task.cfg, store)
+    policy = task.policy(task.cfg, store) if task.policy is not None else None
     meta = store.meta
     intr = task.cfg.intrinsics(meta.width, meta.height)
     with Renderer(meta.width, meta.height, intr, meta.max_depth_m, backend=task.backend) as renderer:

@@ -1,18 +1,15 @@
-"""What every ingester shares: the far-depth rule and the store a task writes into (ids and
-hashes: `depthkit.store.ids`)."""
+"""What every real-depth ingester shares: the far-depth rule (ids and hashes:
+`depthkit.store.ids`; the store a task writes into: `depthkit.store.writable_store`)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Literal
 
 import numpy as np
 
-from depthkit.errors import InputError, StoreNotFoundError
+from depthkit.errors import InputError
 
-if TYPE_CHECKING:
-    from depthkit.store import Store, StoreMeta
-
-__all__ = ["FAR_MODES", "Far", "apply_far", "check_far", "writable_store"]
+__all__ = ["FAR_MODES", "Far", "apply_far", "check_far"]
 
 Far = Literal["clip", "invalid"]
 FAR_MODES: tuple[Far, ...] = ("clip", "invalid")
@@ -41,30 +38,3 @@ def apply_far(depth_m: np.ndarray, max_depth_m: float, far: Far = "clip") -> np.
     if not beyond.any():
         return depth_m
     return np.where(beyond, np.asarray(max_depth_m, depth_m.dtype), depth_m)
-
-
-def writable_store(path: str, meta: StoreMeta | None = None, storage_options: dict[str, Any] | None = None) -> Store:
-    """The store at `path` opened for writing, else a new one (geometry `meta`, default without).
-
-    What each parallel task calls where it runs: the client checked everything and opened
-    or created the store first; a fresh local store still appears only with its first
-    commit, and of several tasks creating it one does and the others use it.
-    """
-    from depthkit.store import create_store, open_store
-
-    try:
-        store = open_store(path, "a", storage_options)
-    except StoreNotFoundError:
-        geometry: dict[str, Any] = (
-            {}
-            if meta is None
-            else {
-                "height": meta.height,
-                "width": meta.width,
-                "depth_unit_m": meta.depth_unit_m,
-                "max_depth_m": meta.max_depth_m,
-            }
-        )
-        store = create_store(path, exist_ok=True, storage_options=storage_options, **geometry)
-    store.require_writable()
-    return store

@@ -25,14 +25,13 @@ import numpy as np
 
 from depthkit.errors import InputError, StoreNotFoundError
 from depthkit.geometry import Intrinsics
-from depthkit.ingest.common import writable_store
 from depthkit.ingest.errors import IngestError
 from depthkit.progress import make_progress
 from depthkit.sim.noise import apply_sensor_noise
 from depthkit.sim.poses import PoseMode, sample_poses
 from depthkit.sim.render import Renderer
 from depthkit.sim.world import PRESETS, World, WorldConfig, generate_world
-from depthkit.store import ShardWriter, Source, Store, StoreMeta, create_store, open_store
+from depthkit.store import ShardWriter, Source, Store, StoreMeta, create_store, open_store, writable_store
 from depthkit.store import format as fmt
 from depthkit.store.ids import config_sha256, shard_id_for
 from depthkit.vehicle.camera import HFOV_DEG

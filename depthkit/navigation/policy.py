@@ -13,11 +13,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
 
-from depthkit.episodes.collect import CollectConfig, Policy, PolicyFactory
+from depthkit.episodes.collect import CollectConfig, Policy, PolicyFactory, PolicyMaker
 from depthkit.episodes.errors import EpisodeError
 from depthkit.navigation.run import toward_height
 from depthkit.planning.planner import Planner, PlannerConfig
@@ -26,7 +27,7 @@ from depthkit.store.store import Store
 from depthkit.vehicle.dynamics import RobotState
 from depthkit.vehicle.primitives import from_reference, random_reference
 
-__all__ = ["PolicyConfig", "make_planner_policy", "planner_policy", "planner_policy_factory"]
+__all__ = ["PolicyConfig", "make_planner_policy", "planner_policy", "planner_policy_factory", "planner_policy_maker"]
 
 # make_scorer(pose_fn, depth) -> scorer, as `fly_course` takes it
 ScorerMaker = Callable[[Callable[[], tuple[np.ndarray, float]], np.ndarray], Any]
@@ -107,3 +108,9 @@ def make_planner_policy(cfg: PolicyConfig, collect: CollectConfig, store: Store)
     renders with there (`CollectConfig.intrinsics`) and the store's depth range."""
     meta = store.meta
     return planner_policy_factory(cfg, collect, meta.max_depth_m, collect.intrinsics(meta.width, meta.height).fx)
+
+
+def planner_policy_maker(cfg: PolicyConfig) -> PolicyMaker:
+    """`make_planner_policy` bound to `cfg`, for `collect_worlds`: picklable, so each task
+    (in this process or a Dask worker) builds its planner where it runs."""
+    return partial(make_planner_policy, cfg)

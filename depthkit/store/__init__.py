@@ -2,7 +2,7 @@
 
 from depthkit.store.format import FORMAT, FRAMES_PER_SHARD, VERSION
 from depthkit.store.staging import publish, stage_copy, staging_dir
-from depthkit.store.store import Shard, Store, StoreMeta, create_store, open_store
+from depthkit.store.store import Shard, Store, StoreMeta, create_store, open_store, writable_store
 from depthkit.store.writer import FRAME_CODEC, ShardWriter, Source, quantize_depth
 
 __all__ = [
@@ -21,4 +21,5 @@ __all__ = [
     "quantize_depth",
     "stage_copy",
     "staging_dir",
+    "writable_store",
 ]

@@ -25,7 +25,7 @@ import socket
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any, Final, cast
+from typing import Any, Final, Protocol, cast
 
 import zarr
 from zarr.abc.store import Store as ZarrStore
@@ -35,9 +35,6 @@ from zarr.core.sync import sync
 from depthkit.errors import ShardExistsError, StoreError
 from depthkit.store import format as fmt
 from depthkit.store.location import create_exclusive
-
-if TYPE_CHECKING:
-    from depthkit.store.store import Store
 
 __all__ = [
     "LEASE_SUFFIX",
@@ -60,6 +57,16 @@ __all__ = [
 
 LEASE_SUFFIX: Final = ".rewrite"
 _ZARR_JSON: Final = "zarr.json"
+
+
+class Store(Protocol):
+    """What this module needs of a `depthkit.store.store.Store` (which imports this module)."""
+
+    path: str
+    group: zarr.Group
+
+    @property
+    def is_local(self) -> bool: ...
 
 
 def writer_info(purpose: str) -> dict[str, Any]:

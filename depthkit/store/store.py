@@ -43,6 +43,7 @@ __all__ = [
     "park_name",
     "parked_shards",
     "recover_parked",
+    "writable_store",
 ]
 
 Mode = Literal["r", "a"]
@@ -535,3 +536,28 @@ def _create_local(spath: str, attrs: dict[str, Any], meta: StoreMeta, exist_ok: 
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return created
+
+
+def writable_store(path: str, meta: StoreMeta | None = None, storage_options: dict[str, Any] | None = None) -> Store:
+    """The store at `path` opened for writing, else a new one (geometry `meta`, default without).
+
+    What each parallel task calls where it runs: the client checked everything and opened
+    or created the store first; a fresh local store still appears only with its first
+    commit, and of several tasks creating it one does and the others use it.
+    """
+    try:
+        store = open_store(path, "a", storage_options)
+    except StoreNotFoundError:
+        geometry: dict[str, Any] = (
+            {}
+            if meta is None
+            else {
+                "height": meta.height,
+                "width": meta.width,
+                "depth_unit_m": meta.depth_unit_m,
+                "max_depth_m": meta.max_depth_m,
+            }
+        )
+        store = create_store(path, exist_ok=True, storage_options=storage_options, **geometry)
+    store.require_writable()
+    return store

@@ -32,12 +32,12 @@ import numpy as np
 
 from depthkit.errors import DepthkitError
 from depthkit.geometry import Fit, Intrinsics, fit_frame, fit_intrinsics
-from depthkit.ingest.common import FAR_MODES, Far, apply_far, writable_store
+from depthkit.ingest.common import FAR_MODES, Far, apply_far
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.nyu.mat import VALID_COLS, VALID_ROWS, LabeledFile, RawFrame, parse_frames, read_splits
 from depthkit.label.width import measure_width_m
 from depthkit.progress import make_progress
-from depthkit.store import ShardWriter, Source, Store, StoreMeta, create_store
+from depthkit.store import ShardWriter, Source, Store, StoreMeta, create_store, writable_store
 from depthkit.store.ids import config_sha256, file_sha256, shard_id_for
 
 __all__ = ["NYU_INTRINSICS", "DepthKind", "NyuIngestResult", "NyuScene", "ingest_nyu", "ingest_scene", "prepare_frame"]

@@ -17,13 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from depthkit.errors import DepthkitError
-from depthkit.ingest.common import writable_store
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros.ingest import ingest_recording
 from depthkit.ingest.ros.options import IngestOptions, IngestResult
 from depthkit.ingest.ros.pipeline import ProgressBars
 from depthkit.ingest.ros.reader import recording_paths
-from depthkit.store import Store, StoreMeta
+from depthkit.store import Store, StoreMeta, writable_store
 
 __all__ = ["RecordingTask", "ingest_many", "ingest_one", "results_table"]
 
