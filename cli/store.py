@@ -41,10 +41,9 @@ def info(
     storage_option: StorageOptionArg = None,
 ) -> None:
     """Shards, frames per source kind, labeled frames, size on disk."""
-    from depthkit.store import open_store
-    from depthkit.store.summary import summarize
+    from depthkit.store.summary import summarize_store  # local stores: read without zarr
 
-    summary = summarize(open_store(store, storage_options=storage_options(storage_option)))
+    summary = summarize_store(store, storage_options(storage_option))
     if as_json:
         say(json.dumps(summary, indent=2))
         return

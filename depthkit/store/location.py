@@ -21,14 +21,13 @@ import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 from urllib.parse import urlsplit
 
-import zarr
-import zarr.storage
-from zarr.abc.store import Store as ZarrStore
-
 from depthkit.errors import InputError, StoreError
+
+if TYPE_CHECKING:  # zarr loads with the first zarr store made: parsing a STORE argument needs none
+    from zarr.abc.store import Store as ZarrStore
 
 __all__ = [
     "DEFAULT_BACKEND",
@@ -196,6 +195,8 @@ def obstore_config(options: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str
 
 
 def _obstore_store(location: Location, read_only: bool) -> ZarrStore:
+    import zarr.storage
+
     try:
         from obstore.store import S3Store, from_url
     except ImportError:
@@ -238,6 +239,8 @@ def _boto_credentials() -> tuple[Any, str | None]:
 
 
 def _fsspec_store(location: Location, read_only: bool) -> ZarrStore:
+    import zarr.storage
+
     try:
         return zarr.storage.FsspecStore.from_url(
             location.url, storage_options=dict(location.storage_options) or None, read_only=read_only
@@ -258,6 +261,8 @@ def zarr_store(
     ``s3://`` defaults to `DEFAULT_BACKEND`; other URLs use fsspec, which knows the most
     protocols (``backend="obstore"`` asks for obstore, for what it supports: gs, az, http).
     """
+    import zarr.storage
+
     loc = parse_location(location, storage_options)
     if loc.is_local:
         return zarr.storage.LocalStore(loc.local_path, read_only=read_only)
@@ -296,6 +301,8 @@ def create_exclusive(target: ZarrStore | Any, key: str, data: bytes) -> bool:
     use ``O_EXCL``. fsspec file systems without a conditional put of their own fall back to
     fsspec's check-then-write, which is not safe against a concurrent writer.
     """
+    import zarr.storage
+
     data = bytes(data)
     if isinstance(target, zarr.storage.LocalStore):
         target._check_writable()

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from depthkit.store import format as fmt
 
-__all__ = ["Parked", "park_name", "parked_shards", "recover_parked"]
+__all__ = ["Parked", "park_name", "parked_shards", "recover_parked", "stale_staging"]
 
 _PARKED = re.compile(r"^(?P<id>.+)\.replaced\.(?P<root>shards|episodes|datapoints)\.(?P<pid>\d+)\.[0-9a-f]+$")
 
@@ -68,6 +68,13 @@ def parked_shards(root: Path) -> list[Parked]:
         target = root / m["root"] / m["id"] / "zarr.json"
         out.append(Parked(entry.name, m["id"], m["root"], int(m["pid"]), _alive(int(m["pid"])), target.is_file()))
     return out
+
+
+def stale_staging(root: Path) -> list[str]:
+    """Names under ``.staging/`` of the local store `root` that killed writers left, parked shards excluded."""
+    staging = root / fmt.STAGING
+    parked = {p.name for p in parked_shards(root)}
+    return sorted(p.name for p in staging.iterdir() if p.name not in parked) if staging.is_dir() else []
 
 
 def recover_parked(root: Path) -> tuple[list[str], list[str]]:

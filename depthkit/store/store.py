@@ -13,7 +13,6 @@ import uuid
 import warnings
 import weakref
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import cached_property
 from pathlib import Path
@@ -24,13 +23,14 @@ import zarr
 from zarr.core.sync import sync
 
 from depthkit import __version__
-from depthkit.errors import StoreError, StoreNotFoundError, StoreVersionError
+from depthkit.errors import StoreError, StoreNotFoundError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
 from depthkit.store.blocks import EncodedBlock, read_block, read_encoded_block, read_frames
 from depthkit.store.commit import Unfinished, create_group, ensure_group, remove_group, unfinished
 from depthkit.store.location import Location, parse_location, zarr_store
-from depthkit.store.parking import Parked, park_name, parked_shards, recover_parked
+from depthkit.store.metadata import StoreMeta, folder_bytes, meta_from_attrs, require_local_root
+from depthkit.store.parking import Parked, park_name, parked_shards, recover_parked, stale_staging
 from depthkit.store.schema import validate
 
 __all__ = [
@@ -47,25 +47,6 @@ __all__ = [
 ]
 
 Mode = Literal["r", "a"]
-
-
-@dataclass(frozen=True)
-class StoreMeta:
-    height: int
-    width: int
-    depth_unit_m: float
-    max_depth_m: float
-    version: int = fmt.VERSION
-
-    def to_attrs(self) -> dict[str, Any]:
-        return {
-            "format": fmt.FORMAT,
-            "version": self.version,
-            "height": self.height,
-            "width": self.width,
-            "depth_unit_m": self.depth_unit_m,
-            "max_depth_m": self.max_depth_m,
-        }
 
 
 def utc_now() -> str:
@@ -200,8 +181,7 @@ class Shard:
                 return int(sync(self.store.group.store.getsize_prefix(f"{self.root}/{self.id}")))
             except (NotImplementedError, OSError):
                 return 0
-        root = _local_path(self.store.path) / self.root / self.id
-        return sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
+        return folder_bytes(_local_path(self.store.path) / self.root / self.id)
 
 
 class Store:
@@ -382,11 +362,7 @@ class Store:
 
     def stale_staging(self) -> list[str]:
         """Shards left under construction by killed writers (invisible to readers), parked ones excluded."""
-        if not self.is_local:
-            return []
-        staging = self.local_path / fmt.STAGING
-        parked = {p.name for p in self.parked()}
-        return sorted(p.name for p in staging.iterdir() if p.name not in parked) if staging.is_dir() else []
+        return stale_staging(self.local_path) if self.is_local else []
 
     def parked(self) -> list[Parked]:
         """Shards parked by `--replace` (missing ones are reinstated by the next writable open)."""
@@ -405,27 +381,7 @@ def _unused(root: Path) -> bool:
 
 
 def _read_meta(path: str, group: zarr.Group) -> StoreMeta:
-    attrs = group.attrs.get(fmt.ATTRS_KEY)
-    if not isinstance(attrs, dict) or attrs.get("format") != fmt.FORMAT:
-        raise StoreError(f"{path}: not a depthkit store (no '{fmt.ATTRS_KEY}.format: {fmt.FORMAT}' attribute)")
-    version = attrs.get("version")
-    if isinstance(version, int) and version > fmt.VERSION:
-        raise StoreVersionError(
-            f"{path}: store format version {version} is newer than this depthkit reads "
-            f"({fmt.VERSION}); upgrade depthkit"
-        )
-    validate(attrs, "store.schema.json", "root", path)
-    if version != fmt.VERSION:
-        raise StoreVersionError(
-            f"{path}: store format version {version} needs migration: run 'depthkit migrate {path}'"
-        )
-    return StoreMeta(
-        height=int(attrs["height"]),
-        width=int(attrs["width"]),
-        depth_unit_m=float(attrs["depth_unit_m"]),
-        max_depth_m=float(attrs["max_depth_m"]),
-        version=int(version),
-    )
+    return meta_from_attrs(path, group.attrs.get(fmt.ATTRS_KEY))
 
 
 def open_store(
@@ -435,10 +391,7 @@ def open_store(
     location = parse_location(path, storage_options)
     spath = str(path) if location.is_local and not isinstance(path, Location) else location.url
     if location.is_local:
-        local = _local_path(spath)
-        if not (local / "zarr.json").is_file():
-            what = "not a depthkit store (no zarr.json)" if local.exists() else "no such store"
-            raise StoreNotFoundError(f"{spath}: {what}")
+        require_local_root(spath)
     target: Any = spath if location.is_local else zarr_store(location, read_only=mode == "r")
     try:
         group = zarr.open_group(target, mode="r" if mode == "r" else "r+")

@@ -1,18 +1,56 @@
-"""What is in a store: shards, frames per source kind, labels, size and compression."""
+"""What is in a store: shards, frames per source kind, labels, size and compression.
+
+`summarize` reads any store through the few facts it needs, so a store opened through
+zarr (`open_store`) and a local one read from its metadata files alone
+(`depthkit.store.metadata`) give the same summary; `summarize_store` picks the fast reader
+where it can, and imports neither zarr nor numpy then.
+"""
 
 from __future__ import annotations
 
-from typing import Any
-
-import numpy as np
+from collections.abc import Iterable, Sequence
+from math import prod
+from typing import Any, Protocol
 
 from depthkit.store import format as fmt
-from depthkit.store.store import Store
+from depthkit.store.metadata import StoreMeta
+from depthkit.store.parking import Parked
 
-__all__ = ["summarize"]
+__all__ = ["summarize", "summarize_store"]
+
+_ITEMSIZE = {"bool": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4, "float32": 4}
 
 
-def summarize(store: Store) -> dict[str, Any]:
+class _Shard(Protocol):
+    @property
+    def id(self) -> str: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def sequence(self) -> str: ...
+    @property
+    def n_frames(self) -> int: ...
+    def labeled_frames(self) -> int: ...
+    def nbytes_stored(self) -> int: ...
+    def has(self, name: str) -> bool: ...
+
+
+class _Unfinished(Protocol):
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+class _Store(Protocol):
+    @property
+    def path(self) -> str: ...
+    @property
+    def meta(self) -> StoreMeta: ...
+    def shards(self) -> Iterable[_Shard]: ...
+    def stale_staging(self) -> list[str]: ...
+    def unfinished(self) -> Sequence[_Unfinished]: ...
+    def parked(self) -> list[Parked]: ...
+
+
+def summarize(store: _Store) -> dict[str, Any]:
     """A JSON-ready summary of `store` (what ``depthkit info`` prints)."""
     kinds: dict[str, dict[str, int]] = {}
     shards = []
@@ -28,7 +66,7 @@ def summarize(store: Store) -> dict[str, Any]:
         size = shard.nbytes_stored()
         stored += size
         per_frame = sum(
-            int(np.prod((store.meta.height, store.meta.width, *trailing))) * np.dtype(dtype).itemsize
+            prod((store.meta.height, store.meta.width, *trailing)) * _ITEMSIZE[dtype]
             for name, (dtype, trailing) in fmt.FRAME_ARRAYS.items()
             if shard.has(name)
         )
@@ -70,3 +108,22 @@ def summarize(store: Store) -> dict[str, Any]:
         ],
         "shard_list": shards,
     }
+
+
+def summarize_store(path: str, storage_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """`summarize` of the store at `path`: from its metadata files if local, else through zarr.
+
+    A local store whose files the metadata reader does not recognize is read through zarr
+    too, so the answer (and any error) is the one `open_store` gives.
+    """
+    from depthkit.store.location import parse_location
+    from depthkit.store.metadata import Unrecognized, open_local_metadata
+
+    if parse_location(path, storage_options).is_local:
+        try:
+            return summarize(open_local_metadata(path))
+        except Unrecognized:
+            pass
+    from depthkit.store.store import open_store  # zarr
+
+    return summarize(open_store(path, storage_options=storage_options))
