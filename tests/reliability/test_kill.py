@@ -150,12 +150,13 @@ def prepared(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Prepar
     return get
 
 
-def trial(p: Prepared, tmp: Path, rng: random.Random) -> str:
-    """One kill at a random point; returns what the store held afterwards (for the message)."""
+def trial(p: Prepared, tmp: Path, rng: random.Random, at: float | None = None) -> str:
+    """One kill at `at` seconds (a random point of the run by default); returns what the
+    store held afterwards (for the message)."""
     store = tmp / p.store.name
     shutil.copytree(p.store, store)
     args = [str(store) if a == str(p.store) else a for a in p.args]
-    at = rng.uniform(0.0, p.seconds)
+    at = rng.uniform(0.0, p.seconds) if at is None else at
     code = run_killed(args, at)
     where = f"killed at {at:.2f} s of {p.seconds:.2f} s"
     assert code in (None, 0), f"{where}: exit code {code}"
@@ -185,9 +186,14 @@ def test_kill_at_a_random_point(tmp_path: Path, prepared: Callable[[str], Prepar
 def test_kill_twenty_times(tmp_path: Path, prepared: Callable[[str], Prepared], name: str) -> None:
     p = prepared(name)
     rng = random.Random(f"{name}-slow")
+    # one kill at a random point of each twentieth of 1.2x the uninterrupted run's time: the
+    # run's every phase is hit, and the last kills land at or past its final commit even when a
+    # killed run starts a little slower than the timed one (the commit of a single unit, as in
+    # `episodes build`, comes in the run's last milliseconds)
     outcomes = []
     for i in range(20):
-        outcomes.append(trial(p, tmp_path / f"t{i}", rng))
+        at = (i + rng.random()) / 20 * 1.2 * p.seconds
+        outcomes.append(trial(p, tmp_path / f"t{i}", rng, at))
     committed = {int(o.split(": ")[1].split()[0]) for o in outcomes}
     if OPS[name].spread:
         assert len(committed) > 1, outcomes  # the kills landed before and after commits
