@@ -28,6 +28,7 @@ from depthkit.store.schema import validate
 __all__ = [
     "LocalShardMeta",
     "LocalStoreMeta",
+    "ShardAttrs",
     "StoreMeta",
     "Unrecognized",
     "folder_bytes",
@@ -262,17 +263,10 @@ def _vlen_utf8(raw: bytes, count: int, folder: Path) -> list[str]:
 
 
 # -- the store -------------------------------------------------------------------------
-class LocalShardMeta:
-    """One committed shard as `summarize` sees it (the attributes `Shard` validates)."""
+class ShardAttrs:
+    """What a shard's validated attributes say, for both readers (`Shard`, `LocalShardMeta`)."""
 
-    def __init__(self, store: LocalStoreMeta, shard_id: str, attrs: dict[str, Any], root: str = fmt.SHARDS) -> None:
-        self.store = store
-        self.id = shard_id
-        self.root = root
-        self.folder = store.root / root / shard_id
-        validate(attrs, "store.schema.json", "shard", f"{store.path}/{root}/{shard_id}")
-        self.attrs = attrs
-        self._members = _members(self.folder)
+    attrs: dict[str, Any]
 
     @property
     def n_frames(self) -> int:
@@ -285,6 +279,19 @@ class LocalShardMeta:
     @property
     def sequence(self) -> str:
         return str(self.attrs["sequence"])
+
+
+class LocalShardMeta(ShardAttrs):
+    """One committed shard as `summarize` sees it (the attributes `Shard` validates)."""
+
+    def __init__(self, store: LocalStoreMeta, shard_id: str, attrs: dict[str, Any], root: str = fmt.SHARDS) -> None:
+        self.store = store
+        self.id = shard_id
+        self.root = root
+        self.folder = store.root / root / shard_id
+        validate(attrs, "store.schema.json", "shard", f"{store.path}/{root}/{shard_id}")
+        self.attrs = attrs
+        self._members = _members(self.folder)
 
     def has(self, name: str) -> bool:
         member = self._members.get(name)

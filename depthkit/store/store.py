@@ -29,7 +29,7 @@ from depthkit.store import format as fmt
 from depthkit.store.blocks import EncodedBlock, read_block, read_encoded_block, read_frames
 from depthkit.store.commit import Unfinished, create_group, ensure_group, remove_group, unfinished
 from depthkit.store.location import Location, parse_location, zarr_store
-from depthkit.store.metadata import StoreMeta, folder_bytes, meta_from_attrs, require_local_root
+from depthkit.store.metadata import ShardAttrs, StoreMeta, folder_bytes, meta_from_attrs, require_local_root
 from depthkit.store.parking import Parked, park_name, parked_shards, recover_parked, stale_staging
 from depthkit.store.schema import validate
 
@@ -66,7 +66,7 @@ def _depthkit_attrs(group: zarr.Group) -> dict[str, Any]:
     return cast(dict[str, Any], group.attrs.get(fmt.ATTRS_KEY, {}))
 
 
-class Shard:
+class Shard(ShardAttrs):
     """One committed shard: attributes at hand, arrays opened on first use."""
 
     def __init__(self, store: Store, shard_id: str, group: zarr.Group, root: str = fmt.SHARDS) -> None:
@@ -80,18 +80,6 @@ class Shard:
 
     def __repr__(self) -> str:
         return f"Shard({self.id!r}, kind={self.kind!r}, n_frames={self.n_frames})"
-
-    @property
-    def n_frames(self) -> int:
-        return int(self.attrs["n_frames"])
-
-    @property
-    def kind(self) -> str:
-        return str(self.attrs["source"]["kind"])
-
-    @property
-    def sequence(self) -> str:
-        return str(self.attrs["sequence"])
 
     @property
     def sha256(self) -> str:
