@@ -18,8 +18,17 @@ loss (fp32 evaluation on held-out frames). Whether bf16 can pay depends on bf16 
 units (AMX, AVX512-BF16): the script prints whether this CPU has them and the load average,
 since other work on the machine slows every figure.
 
+`--part cache` trains at 135x240 from a 270x480 store twice, in alternating rounds: fed by the
+store loader (--workers processes) and by `InputCache` (`train sevae --cache`: frames
+decoded and resampled once, the fill timed apart). `--part processes` runs the same bf16
+training step in one process on all cores and in one single-threaded process per core at
+once (what `experiments/table1.py --parallel` does with its two models) and prints frames/s
+of each layout in all.
+
 Usage: python bench/sevae.py [--frames 512] [--height 135 --width 240] [--batch 32] [--steps 40] [--workers 2]
        python bench/sevae.py --part precision [--precision-sizes 135x240,270x480] [--precision-batch 8]
+       python bench/sevae.py --part cache [--frames 1024 --cache-steps 30]
+       python bench/sevae.py --part processes [--process-steps 12]
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("DEPTHKIT_QUIET", "1")
 
@@ -221,7 +231,9 @@ def main() -> None:
     ap.add_argument("--backend", choices=["thread", "process"], default="process")
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--rounds", type=int, default=4, help="memory and store steps alternate in this many rounds")
-    ap.add_argument("--part", choices=["all", "loader", "precision"], default="all")
+    ap.add_argument("--part", choices=["all", "loader", "precision", "cache", "processes"], default="all")
+    ap.add_argument("--cache-steps", type=int, default=30, help="training steps per feed and round (--part cache)")
+    ap.add_argument("--process-steps", type=int, default=12, help="timed steps per process (--part processes)")
     ap.add_argument("--precision-sizes", default="135x240,270x480")
     ap.add_argument("--precision-batch", type=int, default=8)
     ap.add_argument("--precision-steps", type=int, default=2, help="steps per round and path")
@@ -234,6 +246,84 @@ def main() -> None:
         loader_part(args, device)
     if args.part in ("all", "precision"):
         precision_part(args, device)
+    if args.part in ("all", "cache"):
+        cache_part(args, device)
+    if args.part in ("all", "processes"):
+        processes_part(args)
+
+
+def cache_part(args: argparse.Namespace, device: torch.device) -> None:
+    """Training at 135x240 from a 270x480 store: fed by the loader vs by the input cache."""
+    from depthkit.train.cache import InputCache
+
+    size, store_size = (135, 240), (270, 480)
+    tmp = Path(tempfile.mkdtemp(prefix="depthkit-bench-cache-"))
+    store = build_store(tmp, args.frames, *store_size)
+    plain = StoreDataset(store, split=None, flip=False)
+    t = time.perf_counter()
+    cache = InputCache(plain, size)
+    fill = time.perf_counter() - t
+    print(
+        f"cache: {len(cache)} frames {store_size[0]}x{store_size[1]} -> {size[0]}x{size[1]} filled in {fill:.1f} s "
+        f"({len(cache) / fill:.0f} frames/s), {cache.depth.numel() * 9 / 1e9:.2f} GB; bf16 "
+        f"{bf16_supported(device)}; load average {os.getloadavg()[0]:.2f}"
+    )
+    precision = "bf16" if bf16_supported(device) else "fp32"
+    trainer = PrecisionTrainer(size, device, True, precision)
+    seconds = {"loader": 0.0, "cache": 0.0}
+    frames = {"loader": 0, "cache": 0}
+    for r in range(args.rounds):
+        feeds = {
+            "loader": make_loader(plain, batch_size=args.batch, workers=args.workers, seed=0, epoch=r),
+            "cache": cache.epoch(args.batch, seed=0, epoch=r),
+        }
+        for name, feed in feeds.items():
+            it = iter(feed)
+            for _ in range(max(1, args.workers)):  # every loader worker has started before the timing
+                next(it)
+            t = time.perf_counter()
+            for k, batch in enumerate(it):
+                if k == args.cache_steps:
+                    break
+                x, valid, weight = batch_to_input(batch, size, device)
+                trainer.step(x, valid, weight)
+                frames[name] += len(x)
+            seconds[name] += time.perf_counter() - t
+            del it
+    rates = {k: frames[k] / seconds[k] for k in seconds}
+    print(
+        f"  training frames/s, {args.rounds} alternating rounds of {args.cache_steps} steps, batch {args.batch}: "
+        f"loader ({args.workers} workers) {rates['loader']:.1f}, cache {rates['cache']:.1f}: "
+        f"x{rates['cache'] / rates['loader']:.2f}; load average {os.getloadavg()[0]:.2f} at the end"
+    )
+
+
+def _threaded_steps(threads: int, steps: int, batch: int, queue: Any) -> None:
+    torch.set_num_threads(threads)
+    device = torch.device("cpu")
+    trainer = PrecisionTrainer((135, 240), device, True, "bf16" if bf16_supported(device) else "fp32")
+    data = precision_batches(batch, 2, (135, 240), device)
+    trainer.run(data[:1], timed=False)
+    trainer.run([data[k % 2] for k in range(steps)])
+    queue.put(trainer.frames / trainer.seconds)
+
+
+def processes_part(args: argparse.Namespace) -> None:
+    """One process on every core vs one single-threaded process per core, at the same time."""
+    import multiprocessing as mp
+
+    cores = os.cpu_count() or 1
+    ctx = mp.get_context("spawn")
+    print(f"processes: bf16 training step at 135x240, batch {args.batch}, {cores} cores")
+    for label, layout in ((f"1 process x {cores} threads", [cores]), (f"{cores} processes x 1 thread", [1] * cores)):
+        queue = ctx.Queue()
+        procs = [ctx.Process(target=_threaded_steps, args=(t, args.process_steps, args.batch, queue)) for t in layout]
+        for proc in procs:
+            proc.start()
+        rates = [queue.get() for _ in procs]
+        for proc in procs:
+            proc.join()
+        print(f"  {label:24s} {sum(rates):8.1f} frames/s in all ({', '.join(f'{r:.1f}' for r in rates)})")
 
 
 def loader_part(args: argparse.Namespace, device: torch.device) -> None:

@@ -53,6 +53,13 @@ def sevae(
             help="auto | fp32 | bf16 autocast (auto: bf16 where the hardware has bf16 units)  [default: auto]"
         ),
     ] = None,
+    val_every: Annotated[
+        int | None, typer.Option(help="Validate after every N-th epoch and after the last  [default: 1]")
+    ] = None,
+    cache: Annotated[
+        bool,
+        typer.Option("--cache", help="Hold the training frames in memory at the input size (H*W*9 bytes per frame)"),
+    ] = False,
     storage_option: StorageOptionArg = None,
     nproc: NprocArg = 1,
 ) -> None:
@@ -75,12 +82,15 @@ def sevae(
         "seed": seed,
         "workers": workers,
         "precision": precision,
+        "val_every": val_every,
     }
     changes: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if vanilla:
         changes["vanilla"] = True
     if flip:
         changes["flip"] = True
+    if cache:
+        changes["cache"] = True
     changes["storage_options"] = storage_options(storage_option)
     config = resume_config(out, store=store, **changes) if resume else SeVAEConfig(store=store, out=str(out), **changes)
     result = train_sevae(config, say=say)

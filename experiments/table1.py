@@ -1,113 +1,275 @@
 """The paper's Table I on depthkit data: seVAE vs vanilla VAE vs FFT reconstruction MSE.
 
-Renders a dense simulated dataset with thin obstacles and sensor noise, adds the real
-RealSense fixture, trains the seVAE and the vanilla VAE for the same budget at 135x240, and
-evaluates both with the 64-coefficient FFT on the validation side. A longer job: run it in
-the background. The paper's shape is the target: seVAE's thin-obstacle MSE well below
-vanilla's and FFT's, with whole-image MSE not far above vanilla's.
+Renders simulated worlds of the three densities with thin obstacles and sensor noise, adds the
+real RealSense fixture, trains the seVAE and the vanilla VAE for the same budget of
+sample-steps at 135x240, and evaluates both with the 64-coefficient FFT on the validation
+side. A long job: run it in the background. The paper's shape is the target: seVAE's
+thin-obstacle MSE well below vanilla's and FFT's, with whole-image MSE not far above vanilla's.
 
 The paper's training set carried thin-obstacle labels on about a third of its images (21,000
 of 35,000 simulated and 1,000 of 31,000 real frames); the rest trained the seVAE unweighted.
-``--labeled-share S`` mirrors that: after the split, thin labels are kept on the first S of
-the training-side simulated sequences and withheld (objects/thin cleared) on the others; the
-validation side keeps all its labels, so the table is measured the same way.
+``--labeled-share S`` (default 1/3) mirrors that: after the split, thin labels are kept on
+evenly spread training-side simulated sequences until their images with thin obstacles are a
+share S of all training images, and withheld (thin flags cleared) on the others; the
+validation side keeps all its labels, so the table is measured the same way for every model.
 
-Usage: python experiments/table1.py [--out experiments/out/table1] [--worlds 10] [--frames 200] [--epochs 10]
-       [--labeled-share 1.0] [--models sevae,vae] [--compare CKPT ...]
+The budget is ``--budget`` sample-steps per model (frames seen in training, default 600,000),
+turned into whole epochs. Training runs in ``--curve`` segments; after each, the model's
+checkpoint is evaluated on the validation side, so ``curve.csv`` / ``curve.png`` show whole-image
+and thin-pixel MSE against sample-steps for both models: whether more budget would still move
+the table. ``--parallel`` trains the two models at once, one process each with half the CPU
+threads (on a CPU that beats one model after the other). Every step resumes: run the same
+command again after an interruption.
+
+Usage: python experiments/table1.py [--out experiments/out/table1] [--presets sparse,medium,dense]
+       [--worlds 17] [--frames 200] [--budget 600000] [--curve 6] [--labeled-share 0.333]
+       [--models sevae,vae] [--parallel] [--compare CKPT ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import math
+import multiprocessing as mp
+import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from depthkit.data import load_split, make_split, split_names, split_table
 from depthkit.eval import evaluate_recon
+from depthkit.eval.recon import REGIONS
 from depthkit.ingest.ros import ingest_many
 from depthkit.ingest.sim import ingest_sim
 from depthkit.label.rewrite import rewrite_labels
+from depthkit.sim import THIN_LIMIT_M
 from depthkit.store import Store, create_store
 from depthkit.train import SeVAEConfig, train_sevae
+from depthkit.train.curves import save_line_chart
 
 FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "realsense"
+SPLIT = "table1"
+CURVE_FIELDS = ["model", "epoch", "sample_steps", "sim_entire_mse", "sim_thin_mse", "real_entire_mse", "seconds"]
 
 
-def withhold_labels(store: Store, train_shards: list[str], share: float) -> list[str]:
-    """Clear the thin flags of the training-side sim shards beyond the first `share`; returns them."""
-    sim = sorted(sid for sid in train_shards if store.shard(sid).kind == "sim")
-    keep = round(share * len(sim))
-    withheld = sim[keep:]
-    for sid in withheld:
+def share_labels(store: Store, train: list[tuple[str, np.ndarray]], share: float) -> tuple[int, int]:
+    """Keep thin labels on the fewest evenly spread training-side sim sequences whose images
+    with thin obstacles make up `share` of all training images; clear them on the others.
+
+    A sim object is thin by its width (`THIN_LIMIT_M`, the rule the renderer labels by), so the
+    labels can be restored: running again with another share gives the same store as running
+    with that share at first. Returns (labeled images, training images)."""
+    sim = sorted(sid for sid, _ in train if store.shard(sid).kind == "sim")
+    total = sum(len(frames) for _, frames in train)
+    truth, labeled = {}, {}
+    for sid in sim:
         table = store.shard(sid).objects()
-        if np.asarray(table["thin"], dtype=bool).any():
-            table["thin"] = np.zeros(len(table["thin"]), dtype=bool)
+        truth[sid] = np.asarray(table["width_m"]) < THIN_LIMIT_M
+        labeled[sid] = len(np.unique(np.asarray(table["frame"])[truth[sid]]))
+    kept: set[str] = set(sim)
+    for k in range(len(sim) + 1):  # k sequences spread evenly over the id order (and so the presets)
+        kept = {sim[(i * len(sim)) // k] for i in range(k)} if k else set()
+        if sum(labeled[sid] for sid in kept) >= share * total:
+            break
+    for sid in sim:
+        table = store.shard(sid).objects()
+        want = truth[sid] if sid in kept else np.zeros(len(truth[sid]), dtype=bool)
+        if not np.array_equal(np.asarray(table["thin"], dtype=bool), want):
+            table["thin"] = want
             rewrite_labels(store, sid, objects=table)
-    return withheld
+    return sum(labeled[sid] for sid in kept), total
+
+
+def prepare(out: Path, presets: list[str], worlds: int, frames: int, share: float) -> int:
+    """Render, ingest the fixture, split once, share the labels; the number of training frames."""
+    store = create_store(out / "store.zarr", exist_ok=True)
+    for preset in presets:  # worlds already in the store are skipped
+        ingest_sim(store, preset=preset, worlds=worlds, frames_per_world=frames, sensor_noise=True, seed=1)
+    if FIXTURE.is_dir():
+        ingest_many(store, sorted(FIXTURE.glob("*.bag")), say=print)
+    # the split is made once: sharing labels changes the strata a new split would balance
+    split = load_split(store, SPLIT) if SPLIT in split_names(store) else make_split(store, name=SPLIT, val=0.2, seed=0)
+    train = split.frames(store, "train")
+    labeled, total = share_labels(store, train, share)
+    print(f"thin labels on {labeled} of {total} training images ({100 * labeled / max(total, 1):.0f} %)")
+    for row in split_table(store, split):
+        print(f"{row['kind']:10s} train {row['train']:5d} val {row['val']:5d} labeled train {row['train_labeled']}")
+    return sum(len(frames) for _, frames in train)
+
+
+@dataclass(frozen=True)
+class ModelJob:
+    name: str
+    vanilla: bool
+    store: str
+    run: str
+    epochs: int
+    train_frames: int
+    segments: int
+    batch: int
+    lr: float
+    threads: int
+
+
+def _curve_rows(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def train_model(job: ModelJob) -> str:
+    """Train one model segment by segment, evaluating after each; its checkpoint."""
+    import torch
+
+    torch.set_num_threads(job.threads)
+    run = Path(job.run)
+    curve_path = run / "curve.csv"
+    for k in range(1, job.segments + 1):
+        epochs = max(1, round(k * job.epochs / job.segments))
+        done = {int(r["epoch"]) for r in _curve_rows(curve_path)}
+        if epochs in done:
+            continue
+        t = time.perf_counter()
+        cfg = SeVAEConfig(
+            store=job.store,
+            out=job.run,
+            split=SPLIT,
+            epochs=epochs,
+            batch=job.batch,
+            lr=job.lr,
+            size="135x240",
+            vanilla=job.vanilla,
+            workers=1 if job.threads < 2 else 2,
+            val_every=max(1, job.epochs // job.segments),
+            cache=True,  # decoded and resampled once, not every epoch (train/cache.py)
+            resume=(run / "last.pt").exists(),
+        )
+        train_sevae(cfg, say=lambda m: print(f"[{job.name}] {m}", flush=True))
+        recon = evaluate_recon(job.store, split=SPLIT, side="val", checkpoints=[run / "last.pt"], fft=False)
+        method = recon.methods[0]
+
+        def mse(group: str, region: str, recon=recon, method=method) -> float:
+            try:
+                return recon.value(group, method, region)
+            except KeyError:
+                return math.nan
+
+        row = {
+            "model": job.name,
+            "epoch": epochs,
+            "sample_steps": epochs * job.train_frames,
+            "sim_entire_mse": mse("simulated", REGIONS[0]),
+            "sim_thin_mse": mse("simulated", REGIONS[1]),
+            "real_entire_mse": mse("real", REGIONS[0]),
+            "seconds": round(time.perf_counter() - t, 1),
+        }
+        new = not curve_path.is_file()
+        with open(curve_path, "a", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=CURVE_FIELDS)
+            if new:
+                wr.writeheader()
+            wr.writerow(row)
+        print(f"[{job.name}] {row}", flush=True)
+    return str(run / "last.pt")
+
+
+def save_curves(out: Path, names: list[str]) -> None:
+    """curve.csv of every model in one file and curve.png: MSE against sample-steps."""
+    rows = [r for n in names for r in _curve_rows(out / n / "curve.csv")]
+    if not rows:
+        return
+    with open(out / "curve.csv", "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=CURVE_FIELDS)
+        wr.writeheader()
+        wr.writerows(rows)
+    for metric, title in (("sim_entire_mse", "entire image"), ("sim_thin_mse", "thin-obstacle pixels")):
+        series: dict[str, list[float]] = {}
+        xs: list[float] = []
+        for n in names:
+            mine = [r for r in rows if r["model"] == n]
+            series[n] = [float(r[metric]) for r in mine]
+            xs = [float(r["sample_steps"]) / 1000 for r in mine] if len(mine) > len(xs) else xs
+        width = max(len(v) for v in series.values())
+        series = {k: v + [math.nan] * (width - len(v)) for k, v in series.items()}
+        save_line_chart(
+            out / f"curve_{metric}.png",
+            series,
+            x=xs,
+            title=f"validation MSE, simulated, {title}",
+            xlabel="thousand sample-steps",
+            log_y=True,
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="experiments/out/table1")
-    ap.add_argument("--worlds", type=int, default=10)
-    ap.add_argument("--frames", type=int, default=200)
-    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--presets", default="sparse,medium,dense")
+    ap.add_argument("--worlds", type=int, default=17, help="worlds per preset")
+    ap.add_argument("--frames", type=int, default=200, help="frames per world")
+    ap.add_argument("--budget", type=int, default=600_000, help="sample-steps per model (frames seen in training)")
+    ap.add_argument("--epochs", type=int, default=0, help="epochs instead of --budget")
+    ap.add_argument("--curve", type=int, default=6, help="evaluation points along training")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=5e-4)
-    ap.add_argument("--labeled-share", type=float, default=1.0, help="share of training sim sequences keeping labels")
+    ap.add_argument("--labeled-share", type=float, default=1 / 3, help="share of training images with thin labels")
     ap.add_argument("--models", default="sevae,vae", help="which to train: sevae, vae or both")
     ap.add_argument("--name", default="", help="suffix of the run folders (sevae<name>, vae<name>)")
+    ap.add_argument("--parallel", action="store_true", help="train the models at once, one process each")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads per training (default: shared out)")
     ap.add_argument("--compare", nargs="*", default=[], help="more checkpoints to evaluate beside these")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
-    store = create_store(out / "store.zarr", exist_ok=True)
-    ingest_sim(store, preset="dense", worlds=args.worlds, frames_per_world=args.frames, sensor_noise=True, seed=1)
-    if FIXTURE.is_dir():
-        ingest_many(store, sorted(FIXTURE.glob("*.bag")), say=print)
-    # the split is made once: withholding labels changes the strata a new split would balance
-    split = (
-        load_split(store, "table1")
-        if "table1" in split_names(store)
-        else make_split(store, name="table1", val=0.2, seed=0)
-    )
-    if args.labeled_share < 1.0:
-        train = [sid for sid, _ in split.frames(store, "train")]
-        withheld = withhold_labels(store, train, args.labeled_share)
-        print(f"thin labels withheld on {len(withheld)} training sim sequences: {', '.join(withheld)}")
-    for row in split_table(store, split):
-        print(f"{row['kind']:10s} train {row['train']:5d} val {row['val']:5d} labeled train {row['train_labeled']}")
-    print(f"data ready in {time.perf_counter() - t0:.0f} s")
-    checkpoints = []
+    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    train_frames = prepare(out, presets, args.worlds, args.frames, args.labeled_share)
+    epochs = args.epochs or max(1, math.ceil(args.budget / train_frames))
+    print(f"data ready in {time.perf_counter() - t0:.0f} s; {epochs} epochs of {train_frames} frames per model")
     chosen = [m.strip() for m in args.models.split(",") if m.strip()]
-    for name, vanilla in (("sevae", False), ("vae", True)):
-        if name not in chosen:
-            continue
-        t = time.perf_counter()
-        run = out / f"{name}{args.name}"
-        cfg = SeVAEConfig(
+    parallel = args.parallel and len(chosen) > 1
+    threads = args.threads or max(1, (os.cpu_count() or 2) // (len(chosen) if parallel else 1))
+    jobs = [
+        ModelJob(
+            name=f"{name}{args.name}",
+            vanilla=vanilla,
             store=str(out / "store.zarr"),
-            out=str(run),
-            split="table1",
-            epochs=args.epochs,
+            run=str(out / f"{name}{args.name}"),
+            epochs=epochs,
+            train_frames=train_frames,
+            segments=max(1, min(args.curve, epochs)),
             batch=args.batch,
             lr=args.lr,
-            size="135x240",
-            vanilla=vanilla,
-            workers=2,
-            resume=(run / "last.pt").exists(),
+            threads=threads,
         )
-        result = train_sevae(cfg, say=print)
-        checkpoints.append(result.checkpoint)
-        print(f"{name}: {args.epochs} epochs in {time.perf_counter() - t:.0f} s")
+        for name, vanilla in (("sevae", False), ("vae", True))
+        if name in chosen
+    ]
+    t = time.perf_counter()
+    if parallel:  # plain processes, not a pool: each training starts its own loader workers
+        procs = [mp.get_context("spawn").Process(target=train_model, args=(job,), name=job.name) for job in jobs]
+        for proc in procs:
+            proc.start()
+        for proc in procs:
+            proc.join()
+        failed = [proc.name for proc in procs if proc.exitcode != 0]
+        if failed:
+            raise SystemExit(f"training failed: {', '.join(failed)} (run again to resume)")
+        checkpoints = [Path(job.run) / "last.pt" for job in jobs]
+    else:
+        checkpoints = [Path(train_model(job)) for job in jobs]
+    print(f"trained {', '.join(j.name for j in jobs)} in {time.perf_counter() - t:.0f} s")
+    save_curves(out, [j.name for j in jobs])
     checkpoints += [Path(c) for c in args.compare]
     recon = evaluate_recon(
-        out / "store.zarr", split="table1", side="val", checkpoints=checkpoints, fft=True, out=out / "recon"
+        out / "store.zarr", split=SPLIT, side="val", checkpoints=checkpoints, fft=True, out=out / "recon"
     )
     print(recon.markdown)
-    print(f"total {time.perf_counter() - t0:.0f} s; files in {out / 'recon'}")
+    print(f"budget {epochs * train_frames} sample-steps per model ({epochs} epochs of {train_frames} frames)")
+    print(f"total {time.perf_counter() - t0:.0f} s; files in {out / 'recon'} and {out}/curve_*.png")
 
 
 if __name__ == "__main__":

@@ -1,20 +1,31 @@
-"""The paper's Table II on depthkit data: closed-loop success, seVAE + CPN vs end-to-end.
+"""The paper's Table II on depthkit data, in one command: seVAE + CPN vs end-to-end vs blind.
 
-Collects collision episodes in worlds of the `--presets` (shared out evenly), trains the CPN
-on the frozen seVAE's latents and the end-to-end baseline (ResNet-8 on depth) on the same
-datapoints, prints the CPN's validation metrics per horizon step beside a constant
-(base-rate) predictor and beside a blind CPN (the same network given zeros for the latent,
-so it learns from state and actions alone: what the image adds is the gap to it), then flies
-`--runs` courses per preset per method. A long job at a CPU budget: run it in the background.
+The recipe that flew best at a CPU budget, end to end:
 
-With `--planner oracle` the episodes are flown by the planner itself (fed by the geometry
-oracle; a `--explore` share of horizon-long blocks hold random primitives instead) from
-starts heading within `--heading` degrees of +x, so they visit the states the planner
-meets in flight; `--alternatives K` records K counterfactual primitives per step.
+1. **episodes**: `--episodes` collision episodes shared out over worlds of the three presets,
+   flown by the planner fed by the geometry oracle at the course speed, a share `--explore` of
+   horizon-long blocks holding random primitives, from starts heading within `--heading`
+   degrees of +x, with `--alternatives K` counterfactual primitives recorded per step; built
+   into datapoints with mirrors and `--pad` padding (`--workers` processes collect);
+2. **models**: the CPN on the frozen seVAE's latents (`--vae`, e.g. from `table1.py`), the
+   end-to-end baseline (ResNet-8 on 135x240 depth) for the same number of epochs, and the
+   blind CPN (zeros for the latent: state and actions only), the floor that shows what the
+   image adds; their validation metrics are printed beside a constant base-rate predictor;
+3. **planner setting**: the threshold and yaw margin of each of `--tune-methods` (the two
+   learnt methods) is chosen among `--settings` on `--tune-runs` courses per preset flown with
+   seed `--tune-seed`, worlds and starts that the table does not use; the blind CPN flies the
+   seVAE-CPN's setting;
+4. **Table II**: `--runs` courses per preset per method with seed `--seed` at `--speed`
+   (the paper's 20 runs at 1.0 m/s by default), each method at its own setting, with the 95 %
+   Wilson interval of every success rate and what each collision hit.
 
-Usage: python experiments/table2.py --vae experiments/out/table1/sevae/last.pt [--episodes 300] [--runs 5]
-       [--presets dense] [--pad hold|random] [--fly-only] [--fly-blind]
-       [--planner oracle --explore 0.3 --heading 30] [--alternatives 4] [--threshold 0.15 --neighbours 2]
+Every stage keeps what it made under `--out` and is skipped when run again (collected worlds,
+datapoints, finished training runs, flown evaluations), so an interrupted run resumes where
+it stopped. A long job (hours on a 2-core CPU): run it in the background.
+
+Usage: python experiments/table2.py --vae experiments/out/table1/sevae/last.pt [--out experiments/out/table2]
+       [--episodes 540] [--epochs 5] [--runs 20] [--speed 1.0] [--settings 0.5:0,0.15:1,0.15:2,0.3:2]
+       [--tune-runs 3] [--tune-methods seVAE-CPN,end-to-end] [--workers 2]
 """
 
 from __future__ import annotations
@@ -25,49 +36,65 @@ import time
 from pathlib import Path
 from typing import Any
 
-from depthkit.episodes.build import build_datapoints, episode_stats
-from depthkit.episodes.collect import CollectConfig, collect_episodes
-from depthkit.navigation.evaluate import Method, evaluate_nav
+from depthkit.cluster import failed, run_tasks
+from depthkit.episodes.build import build_datapoints, datapoint_names, episode_stats
+from depthkit.episodes.collect import CollectConfig, collect_world, collect_worlds
+from depthkit.navigation.evaluate import Method, evaluate_nav, summarize, write_table
+from depthkit.navigation.policy import PolicyConfig, planner_policy_maker
 from depthkit.navigation.run import NavConfig
-from depthkit.store import create_store
+from depthkit.sim.world import PRESETS
+from depthkit.store import create_store, open_store
 from depthkit.train.cpn import CPNTrainConfig, train_cpn
+
+PAPER = "paper (20 runs each): seVAE-CPN 95/80/60 %, end-to-end 95/75/45 % (sparse/medium/dense)"
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vae", required=True, help="seVAE checkpoint (e.g. from experiments/table1.py)")
     ap.add_argument("--out", default="experiments/out/table2")
-    ap.add_argument("--episodes", type=int, default=300)
-    ap.add_argument("--cpn-epochs", type=int, default=40)
-    ap.add_argument("--e2e-epochs", type=int, default=8)
-    ap.add_argument("--runs", type=int, default=5)
-    ap.add_argument("--distance", type=float, default=150.0)
-    ap.add_argument("--speed", type=float, default=1.5)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--fly-only", action="store_true", help="reuse the models already trained in --out")
-    ap.add_argument("--nav-out", default="nav", help="folder under --out for the flights")
-    ap.add_argument("--presets", default="dense", help="comma-separated presets the episodes are collected in")
-    ap.add_argument("--fly-blind", action="store_true", help="fly the blind CPN too")
+    ap.add_argument("--episodes", type=int, default=540)
+    ap.add_argument("--presets", default="sparse,medium,dense", help="presets the episodes are collected in")
+    ap.add_argument("--explore", type=float, default=0.3, help="share of random horizon-long blocks")
+    ap.add_argument("--heading", type=float, default=30.0, help="start heading within ± degrees of +x")
+    ap.add_argument("--alternatives", type=int, default=4, help="counterfactual primitives recorded per step")
     ap.add_argument("--pad", default="hold", choices=["hold", "random"], help="horizon padding after a crash")
-    ap.add_argument("--planner", default=None, help="collect with the planner fed by 'oracle' or a CPN checkpoint")
-    ap.add_argument("--explore", type=float, default=0.3, help="with --planner: share of random blocks")
-    ap.add_argument("--heading", type=float, default=180.0, help="start heading within ± degrees of +x")
-    ap.add_argument("--alternatives", type=int, default=0, help="counterfactual primitives recorded per step")
-    ap.add_argument("--skip-blind", action="store_true", help="do not train the blind CPN")
-    ap.add_argument("--threshold", type=float, default=0.5, help="planner: safe when the score is at most this")
-    ap.add_argument("--neighbours", type=int, default=0, help="planner: yaw neighbours that must be safe too")
+    ap.add_argument("--epochs", type=int, default=5, help="epochs of every network (CPN, end-to-end, blind)")
+    ap.add_argument("--runs", type=int, default=20, help="courses per preset per method in the table")
+    ap.add_argument("--seed", type=int, default=1, help="worlds and starts of the table")
+    ap.add_argument("--settings", default="0.5:0,0.15:1,0.15:2,0.3:2", help="threshold:margin candidates")
+    ap.add_argument("--tune-runs", type=int, default=3, help="courses per preset per candidate setting")
+    ap.add_argument(
+        "--tune-methods",
+        default="seVAE-CPN,end-to-end",
+        help="methods whose setting is chosen on their own; the others fly the first one's",
+    )
+    ap.add_argument("--tune-seed", type=int, default=0, help="worlds and starts the setting is chosen on")
+    ap.add_argument("--distance", type=float, default=150.0)
+    ap.add_argument("--speed", type=float, default=1.0, help="course (and collection) speed, m/s")
+    ap.add_argument("--workers", type=int, default=2, help="processes that collect and fly")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
-    if not args.fly_only:
-        collect_and_train(args, out)
-    fly(args, out, t0)
+    episodes = collect(args, out)
+    models = train_models(args, episodes, out)
+    tuned = [m.strip() for m in args.tune_methods.split(",") if m.strip()]
+    settings = {m.name: choose_setting(args, m, out) for m in models if m.name in tuned}
+    for m in models:  # the others fly the setting of the first method tuned
+        settings.setdefault(m.name, settings[tuned[0]])
+    table = fly(args, models, settings, out)
+    print(table)
+    print(PAPER)
+    print(f"total {time.perf_counter() - t0:.0f} s; files in {out}")
 
 
-def collect_and_train(args: argparse.Namespace, out: Path) -> None:
+def collect(args: argparse.Namespace, out: Path) -> str:
+    """Collect (worlds already there are skipped) and build the datapoints once; the store."""
     t0 = time.perf_counter()
-    store = create_store(out / "episodes.zarr", exist_ok=True)
+    path = out / "episodes.zarr"
+    store = create_store(path, exist_ok=True)
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    policy_cfg = PolicyConfig(scorer="oracle", explore=args.explore, speed=args.speed)
     for i, preset in enumerate(presets):
         share = args.episodes // len(presets) + (i < args.episodes % len(presets))
         cfg = CollectConfig(
@@ -78,40 +105,45 @@ def collect_and_train(args: argparse.Namespace, out: Path) -> None:
             seed=i,
             heading_deg=args.heading,
             alternatives=args.alternatives,
+            policy=policy_cfg.describe(),
         )
-        policy = None
-        if args.planner:
-            from dataclasses import replace
+        tasks = collect_worlds(store, cfg, policy=planner_policy_maker(policy_cfg))
+        outcomes = run_tasks(
+            collect_world,
+            tasks,
+            workers=args.workers if args.workers > 1 else None,  # a Dask cluster only to share work out
+            label=lambda t: f"{t.cfg.preset} world {t.index}",
+        )
+        bad = failed(outcomes)
+        if bad:
+            raise SystemExit("collection failed: " + "; ".join(f"{o.label}: {o.error}" for o in bad))
+    store = open_store(path, "a")  # the worlds were committed by the tasks' own handles
+    if args.pad not in datapoint_names(store):
+        build_datapoints(store, name=args.pad, flip=True, pad=args.pad)
+    print(f"episodes: {json.dumps(episode_stats(store))}")
+    print(f"collected and built in {time.perf_counter() - t0:.0f} s")
+    return str(path)
 
-            from depthkit.navigation.policy import PolicyConfig, make_planner_policy
 
-            vae = None if args.planner == "oracle" else args.vae
-            pcfg = PolicyConfig(scorer=args.planner, vae=vae, explore=args.explore, speed=args.speed)
-            cfg = replace(cfg, policy=pcfg.describe())
-            policy = make_planner_policy(pcfg, cfg, store)
-        collect_episodes(store, cfg, policy=policy)
-    dp = build_datapoints(store, name=args.pad, flip=True, pad=args.pad)
-    stats = episode_stats(store)
-    print(f"episodes: {json.dumps(stats)}")
-    print(
-        f"collected and built in {time.perf_counter() - t0:.0f} s; {len(dp)} datapoints, "
-        f"positive ratio {dp.positive_ratio:.3f}"
-    )
-    common: dict[str, Any] = {"store": str(out / "episodes.zarr"), "datapoints": args.pad, "batch": 64, "lr": 5e-4}
-
-    def train(name: str, run: Path, **options: Any) -> None:
+def train_models(args: argparse.Namespace, store: str, out: Path) -> list[Method]:
+    """The three networks, each for `--epochs` (a finished run is left as it is)."""
+    common: dict[str, Any] = {"store": store, "datapoints": args.pad, "batch": 64, "lr": 5e-4, "epochs": args.epochs}
+    runs = {
+        "seVAE-CPN": (out / f"cpn-{args.pad}", {"vae": args.vae}),
+        "end-to-end": (out / f"e2e-{args.pad}", {"vae": None, "end_to_end": True, "size": "135x240"}),
+        "blind CPN": (out / f"blind-{args.pad}", {"vae": None, "blind": True}),
+    }
+    for name, (run, options) in runs.items():
         t = time.perf_counter()
-        train_cpn(CPNTrainConfig(out=str(run), resume=(run / "last.pt").exists(), **common, **options), say=print)
-        print(f"{name} trained in {time.perf_counter() - t:.0f} s")
-
-    cpn_dir, blind_dir = out / f"cpn-{args.pad}", out / f"blind-{args.pad}"
-    train("CPN", cpn_dir, vae=args.vae, epochs=args.cpn_epochs)
-    if not args.skip_blind:
-        train("blind CPN", blind_dir, vae=None, epochs=args.cpn_epochs, blind=True)
-    for name, run in (("CPN", cpn_dir), ("blind CPN (state and actions only)", blind_dir)):
-        if (run / "metrics.csv").exists():
-            report_cpn(name, run)
-    train("end-to-end", out / f"e2e-{args.pad}", vae=None, epochs=args.e2e_epochs, end_to_end=True, size="135x240")
+        cfg = CPNTrainConfig(out=str(run), resume=(run / "last.pt").exists(), **common, **options)
+        train_cpn(cfg, say=print)
+        print(f"{name}: trained in {time.perf_counter() - t:.0f} s")
+        report_cpn(name, run)
+    return [
+        Method("seVAE-CPN", str(runs["seVAE-CPN"][0] / "best.pt"), args.vae),
+        Method("end-to-end", str(runs["end-to-end"][0] / "best.pt")),
+        Method("blind CPN", str(runs["blind CPN"][0] / "best.pt")),
+    ]
 
 
 def report_cpn(name: str, run: Path) -> None:
@@ -120,35 +152,85 @@ def report_cpn(name: str, run: Path) -> None:
     rows = [dict(zip(metrics[0], m, strict=True)) for m in metrics[1:]]
     best = min(rows, key=lambda r: float(r["val_bce"]))  # the epoch kept as best.pt
     print(
-        f"{name}: validation BCE {float(best['val_bce']):.4f} (best epoch {best['epoch']}, kept as best.pt; "
-        f"last epoch {float(rows[-1]['val_bce']):.4f}) vs constant base-rate predictor "
-        f"{float(best['base_rate_bce']):.4f}; min ROC-AUC over steps at the best epoch "
+        f"{name}: validation BCE {float(best['val_bce']):.4f} (best epoch {best['epoch']} of {len(rows)}, kept as "
+        f"best.pt) vs constant base-rate predictor {float(best['base_rate_bce']):.4f}; min ROC-AUC over steps "
         f"{float(best['val_auc_min']):.3f}"
     )
-    per = json.loads((run / "val_steps.json").read_text())
-    print(f"{name}: per horizon step ROC-AUC, last epoch: " + " ".join(f"{a:.3f}" for a in per["auc"]))
 
 
-def fly(args: argparse.Namespace, out: Path, t0: float) -> None:
-    t = time.perf_counter()
-    cpn_dir, e2e_dir = out / f"cpn-{args.pad}", out / f"e2e-{args.pad}"
-    methods = [Method("seVAE-CPN", str(cpn_dir / "best.pt"), args.vae), Method("end-to-end", str(e2e_dir / "best.pt"))]
-    if args.fly_blind:
-        methods.append(Method("blind CPN", str(out / f"blind-{args.pad}" / "best.pt")))
-    evaluate_nav(
-        methods,
-        ["sparse", "medium", "dense"],
-        runs=args.runs,
-        config=NavConfig(
-            distance_m=args.distance, speed=args.speed, threshold=args.threshold, neighbours=args.neighbours
-        ),
-        out=out / args.nav_out,
-        workers=args.workers,
+def parse_settings(text: str) -> list[tuple[float, int]]:
+    out = []
+    for item in text.split(","):
+        threshold, _, margin = item.strip().partition(":")
+        out.append((float(threshold), int(margin or 0)))
+    return out
+
+
+def _nav(args: argparse.Namespace, threshold: float, margin: int) -> NavConfig:
+    return NavConfig(distance_m=args.distance, speed=args.speed, threshold=threshold, neighbours=margin)
+
+
+def _flown(folder: Path) -> list[dict[str, Any]] | None:
+    """The runs of a finished evaluation folder (one with its table), else None."""
+    if not (folder / "table.csv").is_file():
+        return None
+    return [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line]
+
+
+def choose_setting(args: argparse.Namespace, method: Method, out: Path) -> tuple[float, int]:
+    """The candidate with most successes on the tuning courses (the first listed on a tie)."""
+    scores = []
+    for threshold, margin in parse_settings(args.settings):
+        folder = out / "tune" / method.name.replace(" ", "_") / f"t{threshold}-m{margin}"
+        rows = _flown(folder)
+        if rows is None:
+            evaluate_nav(
+                [method],
+                list(PRESETS),
+                runs=args.tune_runs,
+                seed=args.tune_seed,
+                config=_nav(args, threshold, margin),
+                out=folder,
+                workers=args.workers,
+            )
+            rows = _flown(folder) or []
+        wins = sum(bool(r["success"]) for r in rows)
+        scores.append(((threshold, margin), wins, len(rows)))
+        print(f"{method.name}: threshold {threshold}, margin ±{margin}: {wins}/{len(rows)} on seed {args.tune_seed}")
+    best = max(scores, key=lambda s: s[1])
+    print(f"{method.name}: flies threshold {best[0][0]}, margin ±{best[0][1]}")
+    return best[0]
+
+
+def fly(args: argparse.Namespace, methods: list[Method], settings: dict[str, tuple[float, int]], out: Path) -> str:
+    """Every method on the table's courses at its own setting; one table of them all."""
+    rows: list[dict[str, Any]] = []
+    for method in methods:
+        threshold, margin = settings[method.name]
+        folder = out / "nav" / method.name.replace(" ", "_")
+        flown = _flown(folder)
+        if flown is None or len(flown) != args.runs * len(PRESETS):
+            evaluate_nav(
+                [method],
+                list(PRESETS),
+                runs=args.runs,
+                seed=args.seed,
+                config=_nav(args, threshold, margin),
+                out=folder,
+                workers=args.workers,
+            )
+            flown = _flown(folder) or []
+        rows += flown
+    names = [m.name for m in methods]
+    write_table(out, summarize(rows, names, list(PRESETS)), names, list(PRESETS))
+    chosen = ", ".join(f"{n} {t}/±{m}" for n, (t, m) in settings.items())
+    note = (
+        f"\n{args.runs} runs per preset per method, {args.distance:.0f} m at {args.speed} m/s, seed {args.seed}; "
+        f"planner threshold/margin chosen on seed {args.tune_seed}: {chosen}\n"
     )
-    print(f"flown in {time.perf_counter() - t:.0f} s")
-    print((out / args.nav_out / "table.md").read_text())
-    print("paper (20 runs each): seVAE-CPN 95/80/60 %, end-to-end 95/75/45 % (sparse/medium/dense)")
-    print(f"total {time.perf_counter() - t0:.0f} s")
+    with open(out / "table.md", "a") as f:
+        f.write(note)
+    return (out / "table.md").read_text()
 
 
 if __name__ == "__main__":

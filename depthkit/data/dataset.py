@@ -25,6 +25,7 @@ from depthkit.data.errors import DataError
 from depthkit.data.normalize import normalize_depth
 from depthkit.data.splits import Side, load_split
 from depthkit.label.weights import FrameWeigher, WeightConfig, thin_instance_ids
+from depthkit.memory import keep_heap_flat
 from depthkit.store import FRAMES_PER_SHARD, open_store
 from depthkit.store.store import Store
 
@@ -120,6 +121,7 @@ class StoreDataset(Dataset[dict[str, torch.Tensor]]):
 
     def _open(self) -> Store:
         if self._store is None:
+            keep_heap_flat()  # in each process that reads, DataLoader workers included
             self._store = open_store(self.path, storage_options=self.storage_options)
         return self._store
 

@@ -25,7 +25,22 @@ from depthkit.progress import make_progress
 from depthkit.vehicle.camera import camera_intrinsics
 from depthkit.vehicle.dynamics import RobotState
 
-__all__ = ["Method", "NavJob", "evaluate_nav", "learned_scorer_factory", "start_state"]
+__all__ = ["Method", "NavJob", "evaluate_nav", "learned_scorer_factory", "start_state", "wilson_interval"]
+
+Z95 = 1.959964  # two-sided 95 % normal quantile
+
+
+def wilson_interval(successes: int, runs: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate, in %: unlike the normal approximation it
+    stays inside [0, 100] and says something at 20/20 (83.9-100 %), where 20 runs leave a
+    wide band that a difference between two methods has to clear."""
+    if runs <= 0:
+        return (0.0, 100.0)
+    p = successes / runs
+    denom = 1 + z * z / runs
+    centre = (p + z * z / (2 * runs)) / denom
+    half = z * float(np.sqrt(p * (1 - p) / runs + z * z / (4 * runs * runs))) / denom
+    return (100.0 * max(0.0, centre - half), 100.0 * min(1.0, centre + half))
 
 
 @dataclass(frozen=True)
@@ -236,11 +251,15 @@ def summarize(rows: list[dict[str, Any]], methods: list[str], presets: list[str]
             sel = [r for r in rows if r["preset"] == p and r["method"] == m]
             if not sel:
                 continue
+            successes = sum(bool(r["success"]) for r in sel)
+            low, high = wilson_interval(successes, len(sel))
             entry: dict[str, Any] = {
                 "preset": p,
                 "method": m,
                 "runs": len(sel),
-                "success_pct": 100.0 * sum(r["success"] for r in sel) / len(sel),
+                "success_pct": 100.0 * successes / len(sel),
+                "success_ci95_low": low,
+                "success_ci95_high": high,
             }
             for s in SECTION_NAMES:
                 entry[f"collisions_{s}"] = sum(r["collision_section"] == s for r in sel)
@@ -263,9 +282,13 @@ def write_table(out: Path, table: list[dict[str, Any]], methods: list[str], pres
         cells = []
         for p in presets:
             e = next((t for t in table if t["method"] == m and t["preset"] == p), None)
-            cells.append(f"{e['success_pct']:.0f} %" if e else "-")
+            cells.append(
+                f"{e['success_pct']:.0f} % ({e['success_ci95_low']:.0f}-{e['success_ci95_high']:.0f})" if e else "-"
+            )
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     lines += [
+        "",
+        "Success rate over the runs, with its 95 % Wilson interval in brackets.",
         "",
         "| preset | method | runs | success % | coll. large | coll. mixed | coll. thin | timeouts | "
         "mean speed m/s | path m | decisions/s |",

@@ -177,6 +177,7 @@ def write_recording(
     depth_topic: str | None = None,
     compression: Compression = "none",
     chunk_bytes: int = 0,
+    cloud_axes: Literal["optical", "body"] = "optical",
 ) -> Path:
     """Write `depth` frames (uint16 sensor units, or float32 metres for 32FC1) as a recording.
 
@@ -184,7 +185,8 @@ def write_recording(
     >= 2.49 layout). Colour frames (RGB uint8) get stamps ``color_offset_ns`` after depth's.
     `color_intrinsics` adds the colour camera_info, `depth_to_color` (rotation, translation:
     ``p_color = R p_depth + t``) the extrinsics. ``transport="points"`` writes organised
-    PointCloud2 clouds of float32 metres (`depth` / units) instead of depth images.
+    PointCloud2 clouds of float32 metres (`depth` / units) instead of depth images, in the
+    optical frame (z forward) or, with ``cloud_axes="body"``, a REP 103 body frame (x forward).
     `compression` and `chunk_bytes` set ROS1 chunking (`chunk_bytes` also MCAP's chunk size).
     Returns the path to hand to the ingester (the ROS2 folder for sqlite3/mcap storage).
     """
@@ -217,7 +219,7 @@ def write_recording(
             t = start_ns + (i + 1) * period
             if transport == "points":
                 metres = frame if frame.dtype == np.float32 else frame.astype(np.float32) * np.float32(depth_units_m)
-                cloud = enc.pointcloud_msg(ts, v, t, metres, k)
+                cloud = enc.pointcloud_msg(ts, v, t, metres, k, cloud_axes)
                 sink.write(topics["depth"], _CLOUD, t, sink.serialize(cloud, _CLOUD))
             elif transport == "raw":
                 default = "mono16" if layout == "realsense" else "16UC1"

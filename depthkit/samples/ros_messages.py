@@ -28,6 +28,7 @@ __all__ = [
     "float32_msg",
     "image_msg",
     "pointcloud_msg",
+    "points_msg",
     "quaternion",
     "stream_info_msg",
     "tf_message",
@@ -149,21 +150,38 @@ def tf_message(
 
 
 def pointcloud_msg(
-    ts: Typestore, version: RosVersion, stamp_ns: int, depth_m: np.ndarray, k: tuple[float, float, float, float]
+    ts: Typestore,
+    version: RosVersion,
+    stamp_ns: int,
+    depth_m: np.ndarray,
+    k: tuple[float, float, float, float],
+    axes: Literal["optical", "body"] = "optical",
 ) -> Any:
-    """An organised sensor_msgs/PointCloud2 of a depth image (x, y, z float32, 16-byte points, NaN invalid)."""
+    """An organised sensor_msgs/PointCloud2 of a depth image (x, y, z float32, 16-byte points, NaN invalid).
+
+    ``axes="optical"``: z forward, x right, y down; ``"body"`` (REP 103, as the ZED wrapper
+    publishes): x forward, y left, z up.
+    """
     fx, fy, cx, cy = k
     h, w = depth_m.shape
     z = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, np.nan).astype(np.float32)
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    right = (u - np.float32(cx)) / np.float32(fx) * z
+    down = (v - np.float32(cy)) / np.float32(fy) * z
+    xyz = np.stack([right, down, z] if axes == "optical" else [z, -right, -down], axis=-1)
+    frame = "camera_depth_optical_frame" if axes == "optical" else "camera_depth_frame"
+    return points_msg(ts, version, stamp_ns, xyz, frame)
+
+
+def points_msg(ts: Typestore, version: RosVersion, stamp_ns: int, xyz: np.ndarray, frame_id: str) -> Any:
+    """An organised sensor_msgs/PointCloud2 of an (h, w, 3) array of points (float32, 16-byte points)."""
+    h, w = xyz.shape[:2]
     points = np.zeros((h, w, 4), np.float32)
-    points[..., 0] = (u - np.float32(cx)) / np.float32(fx) * z
-    points[..., 1] = (v - np.float32(cy)) / np.float32(fy) * z
-    points[..., 2] = z
+    points[..., :3] = xyz
     field = ts.types["sensor_msgs/msg/PointField"]
     fields = [field(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")]
     return ts.types["sensor_msgs/msg/PointCloud2"](
-        header=_header(ts, stamp_ns, version, "camera_depth_optical_frame"),
+        header=_header(ts, stamp_ns, version, frame_id),
         height=h,
         width=w,
         fields=fields,

@@ -57,6 +57,7 @@ from depthkit.models.sevae import SeVAE, SeVAEModelConfig, parse_size, sevae_los
 from depthkit.progress import make_progress
 from depthkit.store import open_store
 from depthkit.store.schema import validate
+from depthkit.train.cache import Batches, InputCache
 from depthkit.train.curves import save_line_chart
 from depthkit.train.distributed import Ranks, process_group
 from depthkit.train.errors import TrainingError
@@ -79,7 +80,7 @@ METRIC_FIELDS = [
     "lr",
 ]
 # Fields a resumed run may change; every other field must match the run's config.json.
-RESUMABLE = frozenset({"epochs", "workers", "lr", "resume", "precision"})
+RESUMABLE = frozenset({"epochs", "workers", "lr", "resume", "precision", "val_every", "cache"})
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,8 @@ class SeVAEConfig:
     resume: bool = False
     flip: bool = False  # mirror training images at random (an augmentation the paper does not use)
     precision: str = "auto"  # auto | fp32 | bf16 (autocast; loss, optimiser and checkpoints fp32)
+    val_every: int = 1  # validate after every N-th epoch and the last (validation costs a share of an epoch)
+    cache: bool = False  # hold the training frames in memory at the input size (train/cache.py)
     # how an object-store `store` is reached (endpoint, credentials): given again on --resume,
     # never written to config.json or checkpoints
     storage_options: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -179,6 +182,8 @@ def _resume_config(config: SeVAEConfig, run: Path) -> SeVAEConfig:
         workers=config.workers,
         lr=config.lr,
         precision=config.precision,
+        val_every=config.val_every,
+        cache=config.cache,
         resume=True,
         store=config.store,
         out=config.out,
@@ -279,8 +284,11 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
     elif (run / LAST).exists() or (run / "config.json").exists():
         raise InputError(f"{run}: already holds a run; pass --resume to continue it or choose a new --out")
     config = _resolve(config)
-    if config.epochs < 1 or config.batch < 1 or config.lr <= 0:
-        raise InputError(f"epochs, batch and lr must be positive (got {config.epochs}, {config.batch}, {config.lr})")
+    if config.epochs < 1 or config.batch < 1 or config.lr <= 0 or config.val_every < 1:
+        raise InputError(
+            f"epochs, batch, lr and val_every must be positive (got {config.epochs}, {config.batch}, {config.lr},"
+            f" {config.val_every})"
+        )
     device, distributed, is_main = ranks.device, ranks.distributed, ranks.is_main
     local_batch = ranks.local_batch(config.batch)
     size = parse_size(config.size or "")
@@ -310,8 +318,13 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
     net = ranks.wrap(model)
 
     train_ds = StoreDataset(
-        config.store, config.split, "train", flip=config.flip, storage_options=config.storage_options
+        config.store,
+        config.split,
+        "train",
+        flip=config.flip and not config.cache,  # the cache draws its flips itself
+        storage_options=config.storage_options,
     )
+    cache = _fill_cache(train_ds, size, is_main) if config.cache and start_epoch < config.epochs else None
     val_ds: StoreDataset | None = None
     if config.split is not None:  # without a split every frame is a training frame
         try:
@@ -343,14 +356,20 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
         for epoch in range(start_epoch, config.epochs):
             torch.manual_seed(_epoch_seed(config.seed, epoch, ranks.rank))
             # a fresh loader per epoch: its workers are seeded from the RNG just reset
-            train_loader = make_loader(
-                train_ds,
-                batch_size=local_batch,
-                workers=config.workers,
-                shuffle=True,
-                seed=config.seed,
-                epoch=epoch,
-                distributed=distributed,
+            train_loader: Batches = (
+                cache.epoch(
+                    local_batch, seed=config.seed, epoch=epoch, rank=ranks.rank, world=ranks.world, flip=config.flip
+                )
+                if cache is not None
+                else make_loader(
+                    train_ds,
+                    batch_size=local_batch,
+                    workers=config.workers,
+                    shuffle=True,
+                    seed=config.seed,
+                    epoch=epoch,
+                    distributed=distributed,
+                )
             )
             progress.reset(task, total=len(train_loader), description=f"epoch {epoch + 1}/{config.epochs}")
             net.train()
@@ -380,7 +399,7 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
             total, recon, kl, count = ranks.sum(sums)
             v_total, v_recon, v_kl = (
                 (math.nan, math.nan, math.nan)
-                if val_loader is None
+                if val_loader is None or ((epoch + 1) % config.val_every and epoch + 1 < config.epochs)
                 else _evaluate(net, val_loader, size, ranks, config.beta, config.vanilla, precision)
             )
             row = {
@@ -415,6 +434,12 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
                     f" kl {row['train_kl']:.2f}), val {v_total:.2f}, {row['frames_per_s']:.0f} frames/s"
                 )
     return TrainResult(run=run, checkpoint=last, epochs=config.epochs, metrics=metrics)
+
+
+def _fill_cache(dataset: StoreDataset, size: tuple[int, int], visible: bool) -> InputCache:
+    with make_progress() as progress:
+        task = progress.add_task("caching frames", total=len(dataset), rate="", visible=visible)
+        return InputCache(dataset, size, on_read=lambda n: progress.update(task, advance=n))
 
 
 def _silent(_message: str) -> None:

@@ -15,7 +15,7 @@ from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros import decode as dec
 from depthkit.ingest.ros.options import IngestOptions
 from depthkit.ingest.ros.plan import Plan, Static, stamp_or_log_time
-from depthkit.ingest.ros.pointcloud import POINTCLOUD2, decode_cloud
+from depthkit.ingest.ros.pointcloud import AXES_WORDS, POINTCLOUD2, decode_cloud
 from depthkit.ingest.ros.reader import Recording
 from depthkit.ingest.ros.registration import ColorRegistration
 from depthkit.ingest.ros.topics import IMAGE, Streams
@@ -109,12 +109,13 @@ class FramePass:
         return frame, self.registration.apply(frame.depth_m, color, self.size, self.color_size)
 
     def facts(self) -> dict[str, Any]:
-        """``extra`` facts of this pass: colour frame, point-cloud source, recovery."""
+        """``extra`` facts of this pass: colour frame, point-cloud source and axes, recovery."""
         out = self.registration.extra(self.color_size is not None)
         if self.streams.depth.msgtype == POINTCLOUD2:
             out["depth_transport"] = "pointcloud2"
             out["depth_units_m"], out["depth_units_from"] = None, "metres"
             static = self.registration.static
+            out["cloud_axes"] = static.cloud_axes if static is not None else None
             if self.opts.intrinsics is None and static is not None and static.intrinsics_from:
                 out["intrinsics_from"] = static.intrinsics_from
         if self.rec.recovered:
@@ -123,9 +124,12 @@ class FramePass:
         return out
 
     def notes(self) -> list[str]:
-        """Lines for the ingest summary: which frame colour and depth are in, recovery."""
+        """Lines for the ingest summary: which frame colour and depth are in, cloud axes, recovery."""
         recovered = [f"recovered: {self.streams.depth.count} depth messages read"] if self.rec.recovered else []
-        return self.registration.notes(self.color_size is not None) + recovered
+        static = self.registration.static
+        axes = static.cloud_axes if static is not None and self.streams.depth.msgtype == POINTCLOUD2 else None
+        cloud = [f"point cloud in {AXES_WORDS[axes]}"] if axes else []
+        return self.registration.notes(self.color_size is not None) + cloud + recovered
 
     def attributes(self) -> dict[str, Any]:
         """Shard attributes beside ``intrinsics``: ``color_intrinsics``, ``extrinsics``."""
@@ -157,7 +161,9 @@ class FramePass:
         try:
             msgtype = self.streams.depth.msgtype
             if msgtype == POINTCLOUD2:
-                stamp, arr, encoding, frame_units = decode_cloud(self.rec, raw)
+                static = self.registration.static
+                axes = static.cloud_axes if static is not None else None
+                stamp, arr, encoding, frame_units = decode_cloud(self.rec, raw, axes)
             else:
                 stamp, arr, encoding, frame_units = decode_depth(raw, msgtype, self.rec.serialization)
         except dec.DecodeError as exc:

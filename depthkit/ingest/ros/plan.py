@@ -21,7 +21,7 @@ from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros import decode as dec
 from depthkit.ingest.ros.align import Extrinsics, chain_transform, extrinsics_from_transform
 from depthkit.ingest.ros.options import IngestOptions
-from depthkit.ingest.ros.pointcloud import POINTCLOUD2, first_cloud_intrinsics
+from depthkit.ingest.ros.pointcloud import POINTCLOUD2, CloudAxes, first_cloud_intrinsics
 from depthkit.ingest.ros.reader import Recording
 from depthkit.ingest.ros.topics import Streams
 
@@ -54,6 +54,7 @@ class Static:
     depth_to_color: Extrinsics | None = None
     extrinsics_from: str | None = None  # "realsense" (recorder tf topics) or "tf_static"
     intrinsics_from: str | None = None  # "pointcloud" where fitted to a cloud's points
+    cloud_axes: CloudAxes | None = None  # a point-cloud depth stream's convention, fitted to its points
 
 
 def _camera_k(msg: Any) -> tuple[Intrinsics, tuple[int, int]] | None:
@@ -95,14 +96,17 @@ def _rs_extrinsics(msg: Any, msgtype: str) -> Extrinsics:
 def read_static(rec: Recording, streams: Streams) -> Static:
     """Calibration, depth units, fps and, where recorded, colour intrinsics and extrinsics.
 
-    A point-cloud depth stream without camera_info gets intrinsics fitted to its points.
+    A point-cloud depth stream gets its axis convention fitted to its points, and without
+    camera_info its intrinsics too.
     """
     out = _read_static_topics(rec, streams)
-    if out.intrinsics is None and streams.depth.msgtype == POINTCLOUD2:
+    if streams.depth.msgtype == POINTCLOUD2:
         found = first_cloud_intrinsics(rec, streams.depth.topic)
         if found is not None:
-            out.intrinsics, out.info_size = found
-            out.intrinsics_from = "pointcloud"
+            out.cloud_axes = found.axes
+            if out.intrinsics is None:
+                out.intrinsics, out.info_size = found.intrinsics, found.size
+                out.intrinsics_from = "pointcloud"
     return out
 
 

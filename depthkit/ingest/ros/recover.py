@@ -9,8 +9,11 @@ records up to the cut:
   or ``lz4``) hold connection (0x07) and message-data (0x02) records; index records follow
   each chunk and the connection/chunk-info index ends the file. The walk keeps every message
   whose record is complete, the tail of a cut chunk included.
-- MCAP: the data section read record by record (``mcap``'s StreamReader), without the
-  summary; the chunk the cut falls in is lost.
+- MCAP: after the magic, records of ``opcode u8, length u64, content``, without the summary.
+  Schema (0x03), channel (0x04) and message (0x05) records stand alone or sit in chunk
+  records (0x06, compression ``""``, ``zstd`` or ``lz4``). The walk keeps every complete
+  record, those in the present head of the chunk the cut falls in included (a recorder's
+  chunk holds a second or more of depth); that chunk's CRC cannot match and is not checked.
 
 Messages come in file order (recorders write them in arrival order). Every size read from
 the file is checked against what is left of it before anything is allocated.
@@ -20,7 +23,9 @@ from __future__ import annotations
 
 import bz2
 import contextlib
+import io
 import struct
+import zlib
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +45,12 @@ _U32 = struct.Struct("<I")
 _MAX_HEADER = 64 << 20
 _MAX_CHUNK = 1 << 32
 _OP_MSG, _OP_CHUNK, _OP_CONN = 2, 5, 7
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MCAP_RECORD = struct.Struct("<BQ")  # opcode, content length
+_MCAP_CHUNK = struct.Struct("<QQQII")  # start time, end time, uncompressed size, CRC, compression length
+_MCAP_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_MC_FOOTER, _MC_SCHEMA, _MC_CHANNEL, _MC_MESSAGE, _MC_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+_MC_KEPT = (_MC_SCHEMA, _MC_CHANNEL, _MC_MESSAGE)
 
 
 def _fields(header: bytes) -> dict[str, bytes] | None:
@@ -91,6 +102,79 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     except Exception:  # a damaged tail: nothing more to read from this chunk
         return b""
     raise IngestError(f"chunk compression {compression!r} is not bag format 2.0 (none, bz2, lz4)")
+
+
+def _mcap_decompress(compression: str, data: bytes, size: int) -> bytes:
+    """As much of an MCAP chunk's records as `data` (possibly cut short) holds, at most `size` bytes."""
+    if compression == "":
+        return data[:size]
+    if compression == "lz4":
+        return _decompress("lz4", data, size)
+    if compression != "zstd":
+        raise ValueError(f"chunk compression {compression!r} is not one MCAP defines")
+    import zstandard
+
+    out = bytearray()
+    reader = zstandard.ZstdDecompressor().stream_reader(data)
+    with contextlib.suppress(zstandard.ZstdError):  # a damaged tail: keep what came before it
+        while len(out) < size:
+            block = reader.read(min(1 << 20, size - len(out)))
+            if not block:
+                break
+            out += block
+    return bytes(out)
+
+
+def _mcap_top(f: BinaryIO, size: int) -> Iterator[tuple[int, bytes, bool]]:
+    """(opcode, content, complete) of the schema, channel, message and chunk records up to the
+    footer or the cut; the last one is a cut chunk where the cut falls in a chunk."""
+    if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+        return
+    pos = len(_MCAP_MAGIC)
+    while pos + _MCAP_RECORD.size <= size:
+        f.seek(pos)
+        op, length = _MCAP_RECORD.unpack(f.read(_MCAP_RECORD.size))
+        start = pos + _MCAP_RECORD.size
+        left = size - start
+        if op == _MC_FOOTER:
+            return
+        if length > left:
+            if op == _MC_CHUNK:
+                yield op, f.read(min(left, _MAX_CHUNK)), False
+            return
+        if op in (*_MC_KEPT, _MC_CHUNK):
+            if length > _MAX_CHUNK:
+                return
+            yield op, f.read(length), True
+        pos = start + length
+
+
+def _mcap_chunk(content: bytes, whole: bool) -> Iterator[tuple[int, memoryview]]:
+    """(opcode, content) of the complete schema, channel and message records of a chunk record,
+    or of the present head of a cut one. ValueError where a complete chunk does not check out."""
+    if len(content) < _MCAP_CHUNK.size:
+        raise ValueError("cut in the chunk header")
+    _, _, size, crc, clen = _MCAP_CHUNK.unpack_from(content)
+    at = _MCAP_CHUNK.size + clen
+    if clen > len(content) - _MCAP_CHUNK.size - 8 or size > _MAX_CHUNK:
+        raise ValueError("cut in the chunk header, or a size beyond any chunk")
+    compression = content[_MCAP_CHUNK.size : at].decode()
+    (rlen,) = struct.unpack_from("<Q", content, at)
+    present = content[at + 8 : at + 8 + min(rlen, len(content) - at - 8)]
+    buf = _mcap_decompress(compression, present, size)
+    if whole and (len(present) != rlen or len(buf) != size or (crc and zlib.crc32(buf) != crc)):
+        raise ValueError("damaged chunk")
+    view, pos, n = memoryview(buf), 0, len(buf)
+    while pos + _MCAP_RECORD.size <= n:
+        op, length = _MCAP_RECORD.unpack_from(buf, pos)
+        start = pos + _MCAP_RECORD.size
+        if length > n - start:
+            break
+        if op in _MC_KEPT:
+            yield op, view[start : start + length]
+        pos = start + length
+    if whole and pos != n:
+        raise ValueError("damaged chunk")
 
 
 @dataclass(frozen=True)
@@ -267,30 +351,50 @@ class McapRecovered(_Base):
             old = self.topics.get(topic)
             self.topics[topic] = TopicInfo(topic, msgtype, counts.get(key, 0) + (old.count if old else 0))
 
-    def _walk(self, wanted: set[str]) -> Iterator[tuple[int, str, int, int, bytes]]:
+    def _walk(self, wanted: set[str]) -> Iterator[tuple[int, str, int, int, bytes | memoryview]]:
         """(part, topic, channel id, log time, data) of messages on `wanted` (all: empty set) topics."""
-        from mcap.records import Channel, Message, Schema
-        from mcap.stream_reader import StreamReader
-
         self._encodings: list[str] = []
         for k, part in enumerate(self._parts):
             with open(part, "rb") as f:
-                reader = StreamReader(f, record_size_limit=min(_MAX_CHUNK, part.stat().st_size))
                 try:
-                    for record in reader.records:
-                        if isinstance(record, Schema):
-                            self._schemas[(k, record.id)] = (record.name, record.encoding, bytes(record.data))
-                        elif isinstance(record, Channel):
-                            schema = self._schemas.get((k, record.schema_id))
-                            msgtype = normalize_msgtype(schema[0]) if schema else ""
-                            self._channels[(k, record.id)] = (record.topic, msgtype)
-                            self._encodings.append(record.message_encoding)
-                        elif isinstance(record, Message):
-                            topic = self._channels.get((k, record.channel_id), ("", ""))[0]
-                            if not wanted or topic in wanted:
-                                yield k, topic, record.channel_id, record.log_time, record.data
-                except Exception:  # the cut: an incomplete record, chunk or magic
+                    for op, content, whole in _mcap_top(f, part.stat().st_size):
+                        if op != _MC_CHUNK:
+                            found = self._record(k, op, memoryview(content), wanted)
+                            if found is not None:
+                                yield found
+                            continue
+                        for inner, body in _mcap_chunk(content, whole):
+                            found = self._record(k, inner, body, wanted)
+                            if found is not None:
+                                yield found
+                except Exception:  # a damaged record or chunk: the part ends there
                     continue
+
+    def _record(
+        self, k: int, op: int, body: memoryview, wanted: set[str]
+    ) -> tuple[int, str, int, int, memoryview] | None:
+        """Note a schema or channel record of part `k`; a message record's fields if it is wanted."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel, Schema
+
+        if op == _MC_MESSAGE:
+            if len(body) < _MCAP_MESSAGE.size:
+                raise ValueError("message record shorter than its fields")
+            channel_id, _, log_time, _ = _MCAP_MESSAGE.unpack_from(body)
+            topic = self._channels.get((k, channel_id), ("", ""))[0]
+            if wanted and topic not in wanted:
+                return None
+            return k, topic, channel_id, log_time, body[_MCAP_MESSAGE.size :]
+        stream = ReadDataStream(io.BytesIO(body))
+        if op == _MC_SCHEMA:
+            schema = Schema.read(stream)
+            self._schemas[(k, schema.id)] = (schema.name, schema.encoding, bytes(schema.data))
+        elif op == _MC_CHANNEL:
+            channel = Channel.read(stream)
+            known = self._schemas.get((k, channel.schema_id))
+            self._channels[(k, channel.id)] = (channel.topic, normalize_msgtype(known[0]) if known else "")
+            self._encodings.append(channel.message_encoding)
+        return None
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
         wanted = set(topics)

@@ -6,14 +6,25 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.rosbag1 import Writer as Writer1
 
 from depthkit.errors import DepthkitError
 from depthkit.geometry import Intrinsics
 from depthkit.ingest.ros import IngestOptions, ingest_recording
-from depthkit.ingest.ros.pointcloud import cloud_intrinsics, cloud_xyz
+from depthkit.ingest.ros.pointcloud import CloudFit, cloud_depth, cloud_intrinsics, cloud_xyz, fit_cloud
 from depthkit.samples.ros import write_recording
-from depthkit.samples.ros_messages import pointcloud_msg, typestore_for
-from tests.ingest.ros.helpers import PERIOD, START, K, depth_metres, expected_depth, expected_intrinsics, small_store
+from depthkit.samples.ros_messages import pointcloud_msg, points_msg, typestore_for
+from tests.ingest.ros.helpers import (
+    PERIOD,
+    SRC_H,
+    SRC_W,
+    START,
+    K,
+    depth_metres,
+    expected_depth,
+    expected_intrinsics,
+    small_store,
+)
 
 
 def _clouds_of(n: int) -> list[np.ndarray]:
@@ -25,21 +36,24 @@ def _clouds_of(n: int) -> list[np.ndarray]:
 
 @pytest.mark.parametrize("storage", ["ros1", "sqlite3"])
 @pytest.mark.parametrize("camera_info", [True, False])
-def test_organised_cloud_ingests_its_depth(tmp_path: Path, storage: str, camera_info: bool) -> None:
+@pytest.mark.parametrize("axes", ["optical", "body"])
+def test_organised_cloud_ingests_its_depth(tmp_path: Path, storage: str, camera_info: bool, axes: str) -> None:
     frames = _clouds_of(3)
     rec = write_recording(
         tmp_path / ("cloud.bag" if storage == "ros1" else "cloud_ros2"),
         frames,
         transport="points",
-        storage=storage,
+        storage=storage,  # type: ignore[arg-type]
         intrinsics=K,
-        camera_info=camera_info,  # type: ignore[arg-type]
+        camera_info=camera_info,
+        cloud_axes=axes,  # type: ignore[arg-type]
     )
     store = small_store(tmp_path / "s.zarr")
     result = ingest_recording(store, rec)
     shard = store.shard(result.shard_id)
     assert shard.extra["depth_transport"] == "pointcloud2" and shard.extra["depth_topic"].endswith("/depth/points")
     assert shard.extra["depth_units_m"] is None and shard.extra["depth_encoding"] == "pointcloud2"
+    assert shard.extra["cloud_axes"] == axes and f"point cloud in {axes} axes" in result.message
     assert shard.extra["intrinsics_from"] == ("camera_info" if camera_info else "pointcloud")
     got = shard.read(["depth", "valid", "timestamp_ns"])
     for i, frame in enumerate(frames):
@@ -53,14 +67,58 @@ def test_organised_cloud_ingests_its_depth(tmp_path: Path, storage: str, camera_
     )
 
 
-def test_fitted_intrinsics_match_the_camera() -> None:
+@pytest.mark.parametrize("axes", ["optical", "body"])
+def test_fitted_intrinsics_match_the_camera(axes: str) -> None:
     ts = typestore_for(1)
-    msg = pointcloud_msg(ts, 1, START, depth_metres(1)[0], K)
+    msg = pointcloud_msg(ts, 1, START, depth_metres(1)[0], K, axes)  # type: ignore[arg-type]
     x, y, z = cloud_xyz(msg)
-    k = cloud_intrinsics(x, y, z)
-    assert k is not None
+    fit = fit_cloud(x, y, z)
+    assert isinstance(fit, CloudFit) and fit.axes == axes and fit.size == depth_metres(1)[0].shape
+    k = fit.intrinsics
     np.testing.assert_allclose([k.fx, k.fy, k.cx, k.cy], K, rtol=1e-4)
-    assert cloud_intrinsics(x[:1], y[:1], z[:1]) is None
+    assert fit.residual_px < 0.01  # float32 points of a pinhole camera
+    assert cloud_intrinsics(x, y, z, axes) == k  # type: ignore[arg-type]
+    assert cloud_intrinsics(x[:1], y[:1], z[:1], axes) is None  # type: ignore[arg-type]
+    depth = cloud_depth(x, y, z, fit.axes)
+    want = depth_metres(1)[0]
+    np.testing.assert_allclose(np.nan_to_num(depth), want, atol=1e-6)
+
+
+def test_the_other_convention_does_not_fit() -> None:
+    """A body cloud read as optical: its heights are no depth, the fit says so."""
+    msg = pointcloud_msg(typestore_for(1), 1, START, depth_metres(1)[0], K, "body")
+    x, y, z = cloud_xyz(msg)
+    assert cloud_intrinsics(x, y, z, "optical") is None  # half the points are below the camera (z < 0)
+    above = np.abs(z)  # all above it: in front in both conventions, only the body one is a camera
+    fit = fit_cloud(x, y, above)
+    assert isinstance(fit, str) and "residual" in fit
+
+
+def _write_points(path: Path, clouds: list[np.ndarray]) -> Path:
+    """A ROS1 bag of organised clouds of arbitrary (h, w, 3) points, through rosbags' writer."""
+    ts = typestore_for(1)
+    msgtype = "sensor_msgs/msg/PointCloud2"
+    with Writer1(path) as w:
+        conn = w.add_connection("/camera/depth/points", msgtype, typestore=ts)
+        for i, xyz in enumerate(clouds):
+            t = START + (i + 1) * PERIOD
+            w.write(conn, t, bytes(ts.serialize_ros1(points_msg(ts, 1, t, xyz, "camera_link"), msgtype)))
+    return path
+
+
+@pytest.mark.parametrize("intrinsics", [None, Intrinsics(*K)])
+def test_cloud_of_no_camera_is_refused(tmp_path: Path, intrinsics: Intrinsics | None) -> None:
+    rng = np.random.default_rng(3)
+    clouds = [rng.uniform(0.5, 5.0, (SRC_H, SRC_W, 3)).astype(np.float32) for _ in range(4)]
+    rec = _write_points(tmp_path / "noise.bag", clouds)
+    store = small_store(tmp_path / "s.zarr")
+    pattern = (
+        r"noise\.bag: /camera/depth/points: point cloud fits no pinhole camera in optical .* body .*axes \(optical: "
+    )
+    with pytest.raises(DepthkitError, match=pattern) as err:
+        ingest_recording(store, rec, IngestOptions(intrinsics=intrinsics))
+    assert "\n" not in str(err.value)
+    assert not list(store.shard_ids())
 
 
 def test_unorganised_cloud_is_refused_per_frame(tmp_path: Path) -> None:

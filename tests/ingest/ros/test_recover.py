@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import struct
+import time
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -220,3 +223,166 @@ def test_cli_names_the_flag_then_recovers(tmp_path: Path) -> None:
     done = runner.invoke(app, ["ingest", "realsense", str(store), str(bag), "--recover"])
     assert done.exit_code == 0, done.output
     assert "recovered:" in done.output
+
+
+# --- MCAP: the chunk the cut falls in ----------------------------------------------------
+
+_DEPTH_TOPIC = "/camera/depth/image_rect_raw"
+
+
+def _one_chunk_mcap(tmp: Path, compression: str, n: int) -> tuple[Path, list[np.ndarray]]:
+    """A ROS1-profile .mcap whose frames all sit in one chunk, compressed with `compression`."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    raw = as_units(depth_metres(n), 0.001)
+    zstd = write_recording(tmp / "zstd.mcap", raw, storage="mcap-ros1", intrinsics=K, chunk_bytes=1 << 30)
+    if compression == "zstd":
+        return zstd, [r * np.float32(0.001) for r in raw]
+    out = tmp / f"{compression}.mcap"
+    with open(zstd, "rb") as src, open(out, "wb") as dst:
+        writer = Writer(dst, chunk_size=1 << 30, compression=CompressionType[compression.upper()])
+        writer.start(profile="ros1", library="depthkit")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, message in make_reader(src).iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schemas.get(channel.schema_id, 0)
+                )
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
+        writer.finish()
+    return out, [r * np.float32(0.001) for r in raw]
+
+
+def _chunk_at(data: bytes) -> tuple[int, int, int]:
+    """(record start, records start, records length) of the first chunk record."""
+    pos = 8
+    while True:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == 0x06:
+            (clen,) = struct.unpack_from("<I", data, pos + 9 + 28)
+            at = pos + 9 + 32 + clen
+            (rlen,) = struct.unpack_from("<Q", data, at)
+            return pos, at + 8, rlen
+        pos += 9 + length
+
+
+def _decodable(compression: str, data: bytes) -> bytes:
+    """What the compression library itself gets out of the head of a chunk's records."""
+    if compression == "none":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+    from lz4.frame import LZ4FrameDecompressor
+
+    return bytes(LZ4FrameDecompressor().decompress(data))
+
+
+def _complete_depth_messages(records: bytes, depth_channel: int) -> int:
+    """Depth message records wholly inside `records` (a chunk's uncompressed head)."""
+    pos, n = 0, 0
+    while pos + 9 <= len(records):
+        op, length = struct.unpack_from("<BQ", records, pos)
+        if pos + 9 + length > len(records):
+            break
+        if op == 0x05 and struct.unpack_from("<H", records, pos + 9)[0] == depth_channel:
+            n += 1
+        pos += 9 + length
+    return n
+
+
+def _depth_channel(path: Path) -> int:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return next(c.id for c in summary.channels.values() if c.topic == _DEPTH_TOPIC)
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd", "lz4"])
+def test_mcap_cut_inside_a_chunk_keeps_its_complete_messages(tmp_path: Path, compression: str) -> None:
+    n_all = 96  # several zstd (128 kB) and lz4 (64 kB) blocks in the one chunk
+    rec, metres = _one_chunk_mcap(tmp_path, compression, n_all)
+    depth_channel = _depth_channel(rec)
+    data = rec.read_bytes()
+    _, records_at, rlen = _chunk_at(data)
+    cut = records_at + int(rlen * 0.6)  # after about 60 % of the chunk's messages
+    rec.write_bytes(data[:cut])
+    want = _complete_depth_messages(_decodable(compression, data[records_at:cut]), depth_channel)
+    assert 0 < want < n_all, want
+    store = small_store(tmp_path / "s.zarr")
+    with pytest.raises(DepthkitError, match="--recover"):
+        ingest_recording(store, rec)
+    result = ingest_recording(store, rec, IngestOptions(recover=True))
+    assert _check_prefix(store, result.shard_id, metres, least=1) == want
+    assert f"recovered: {want} depth messages read" in result.message
+
+
+@pytest.mark.parametrize(
+    ("compression", "where", "says"),
+    [
+        ("zstd", "header", "no complete channel record before the cut; nothing to recover"),
+        ("none", "header", "no complete channel record before the cut; nothing to recover"),
+        ("zstd", "first block", "no complete channel record before the cut; nothing to recover"),
+        ("none", "first message", "recording is empty (no messages)"),
+    ],
+)
+def test_cli_mcap_cut_before_any_complete_message(tmp_path: Path, compression: str, where: str, says: str) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    rec, _ = _one_chunk_mcap(tmp_path, compression, 24)
+    data = rec.read_bytes()
+    chunk_at, records_at, _ = _chunk_at(data)
+    if where == "header":
+        cut = chunk_at + 9 + 20  # inside the chunk's fixed fields
+    elif where == "first block":
+        cut = records_at + 1000  # no zstd block is complete yet
+    else:
+        pos = records_at
+        while data[pos] != 0x05:
+            pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+        cut = pos + 9 + struct.unpack_from("<Q", data, pos + 1)[0] - 1  # one byte short of the first message
+    rec.write_bytes(data[:cut])
+    store = tmp_path / "s.zarr"
+    small_store(store)
+    before = tree_digest(store)
+    failed = CliRunner().invoke(app, ["ingest", "realsense", str(store), str(rec), "--recover"])
+    assert failed.exit_code == 2 and "Traceback" not in failed.output
+    lines = [line for line in failed.output.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and says in lines[0] and str(rec) in lines[0], failed.output
+    assert tree_digest(store) == before
+
+
+@pytest.mark.parametrize("field", ["uncompressed size", "records length", "all"])
+def test_mcap_hostile_chunk_sizes_allocate_nothing(tmp_path: Path, field: str) -> None:
+    rec, _ = _one_chunk_mcap(tmp_path, "zstd", 24)
+    data = bytearray(rec.read_bytes())
+    chunk_at, records_at, rlen = _chunk_at(bytes(data))
+    del data[records_at + rlen :]  # the power went after the chunk: no summary to read instead
+    huge = struct.pack("<Q", 2**60)
+    if field in ("uncompressed size", "all"):
+        data[chunk_at + 9 + 16 : chunk_at + 9 + 24] = huge
+    if field in ("records length", "all"):
+        data[records_at - 8 : records_at] = huge
+    if field == "all":
+        data[chunk_at + 1 : chunk_at + 9] = huge
+    rec.write_bytes(bytes(data))
+    store = small_store(tmp_path / "s.zarr")
+    tracemalloc.start()
+    began = time.monotonic()
+    try:
+        with pytest.raises(DepthkitError, match="nothing to recover"):
+            ingest_recording(store, rec, IngestOptions(recover=True))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert time.monotonic() - began < 20 and peak < 64 << 20
+    assert not list(store.shard_ids())
