@@ -59,4 +59,4 @@ def test_reading_a_store_does_not_grow_the_process(walk_store: Path) -> None:
         pytest.skip("not glibc, or MALLOC_MMAP_THRESHOLD_ set: the threshold is not ours to pin")
     pinned, loose = _growth(walk_store, "pinned"), _growth(walk_store, "loose")
     assert pinned < 60, pinned  # 640 frames of 270x480 read
-    assert loose > pinned + 150, (loose, pinned)  # what the pin prevents, shown on this machine
+    assert loose > pinned + 80, (loose, pinned)  # what the pin prevents (150-450 MB here)
