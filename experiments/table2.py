@@ -166,14 +166,18 @@ def parse_settings(text: str) -> list[tuple[float, int]]:
     return out
 
 
-def _nav(args: argparse.Namespace, threshold: float, margin: int) -> NavConfig:
-    return NavConfig(distance_m=args.distance, speed=args.speed, threshold=threshold, neighbours=margin)
-
-
-def _flown(folder: Path) -> list[dict[str, Any]] | None:
-    """The runs of a finished evaluation folder (one with its table), else None."""
-    if not (folder / "table.csv").is_file():
-        return None
+def flown(
+    args: argparse.Namespace, method: Method, setting: tuple[float, int], runs: int, seed: int, folder: Path
+) -> list[dict[str, Any]]:
+    """The runs of `method` on `runs` courses per preset (`seed`) at `setting` (threshold,
+    margin), flown into `folder` unless a finished evaluation of as many runs is there."""
+    if (folder / "table.csv").is_file():  # written once the evaluation has ended
+        rows = [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line]
+        if len(rows) == runs * len(PRESETS):
+            return rows
+    threshold, margin = setting
+    config = NavConfig(distance_m=args.distance, speed=args.speed, threshold=threshold, neighbours=margin)
+    evaluate_nav([method], list(PRESETS), runs=runs, seed=seed, config=config, out=folder, workers=args.workers)
     return [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line]
 
 
@@ -182,18 +186,7 @@ def choose_setting(args: argparse.Namespace, method: Method, out: Path) -> tuple
     scores = []
     for threshold, margin in parse_settings(args.settings):
         folder = out / "tune" / method.name.replace(" ", "_") / f"t{threshold}-m{margin}"
-        rows = _flown(folder)
-        if rows is None:
-            evaluate_nav(
-                [method],
-                list(PRESETS),
-                runs=args.tune_runs,
-                seed=args.tune_seed,
-                config=_nav(args, threshold, margin),
-                out=folder,
-                workers=args.workers,
-            )
-            rows = _flown(folder) or []
+        rows = flown(args, method, (threshold, margin), args.tune_runs, args.tune_seed, folder)
         wins = sum(bool(r["success"]) for r in rows)
         scores.append(((threshold, margin), wins, len(rows)))
         print(f"{method.name}: threshold {threshold}, margin ±{margin}: {wins}/{len(rows)} on seed {args.tune_seed}")
@@ -206,21 +199,8 @@ def fly(args: argparse.Namespace, methods: list[Method], settings: dict[str, tup
     """Every method on the table's courses at its own setting; one table of them all."""
     rows: list[dict[str, Any]] = []
     for method in methods:
-        threshold, margin = settings[method.name]
         folder = out / "nav" / method.name.replace(" ", "_")
-        flown = _flown(folder)
-        if flown is None or len(flown) != args.runs * len(PRESETS):
-            evaluate_nav(
-                [method],
-                list(PRESETS),
-                runs=args.runs,
-                seed=args.seed,
-                config=_nav(args, threshold, margin),
-                out=folder,
-                workers=args.workers,
-            )
-            flown = _flown(folder) or []
-        rows += flown
+        rows += flown(args, method, settings[method.name], args.runs, args.seed, folder)
     names = [m.name for m in methods]
     write_table(out, summarize(rows, names, list(PRESETS)), names, list(PRESETS))
     chosen = ", ".join(f"{n} {t}/±{m}" for n, (t, m) in settings.items())
