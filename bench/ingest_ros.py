@@ -19,6 +19,7 @@ source identity, computed beside decoding and writing).
 
 Usage: python bench/ingest_ros.py [--frames 600] [--unique 60] [--memory [--sizes 500,5000]]
        python bench/ingest_ros.py --aligned 120 [--unique 10]
+       (--rounds N: interleaved timing rounds, medians printed; default 3)
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from depthkit.ingest.ros import ingest_recording
 from depthkit.samples.frames import synthetic_frames
 from depthkit.samples.ros import write_recording
 from depthkit.store import ShardWriter, Source, create_store
+from depthkit.store.ids import file_sha256
 from depthkit.vehicle.camera import HFOV_DEG, camera_intrinsics
 
 
@@ -111,7 +113,41 @@ def memory(sizes: list[int], unique: int) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def aligned(n: int, unique: int) -> None:
+def _read_all(bag: Path, topics: tuple[str, ...], expect: int) -> float:
+    """Seconds for rosbags to read and deserialize every message of `topics`."""
+    t = time.perf_counter()
+    count = 0
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            count += int(msg.height > 0)  # type: ignore[attr-defined]
+    assert count == expect
+    return time.perf_counter() - t
+
+
+def _write_all(path: Path, fitted: list[np.ndarray], colour: list[np.ndarray] | None, n: int) -> float:
+    """Seconds for the store to write `n` frames (cycled from `fitted`, already at store size)."""
+    store = create_store(path)
+    hw = (store.meta.height, store.meta.width)
+    t = time.perf_counter()
+    with ShardWriter(
+        store,
+        "bench",
+        source=Source("ros", "bench", "0" * 64),
+        sequence="bench",
+        intrinsics=camera_intrinsics(hw[1], hw[0]),
+        with_color=colour is not None,
+    ) as writer:
+        for i in range(n):
+            writer.append(
+                fitted[i % len(fitted)], timestamp_ns=i, color=None if colour is None else colour[i % len(colour)]
+            )
+        writer.commit()
+    return time.perf_counter() - t
+
+
+def aligned(n: int, unique: int, rounds: int) -> None:
     """Throughput of a 720p depth + 1080p colour ingest with colour aligned to depth."""
     import cv2
 
@@ -142,46 +178,23 @@ def aligned(n: int, unique: int) -> None:
             f"written in {time.perf_counter() - t:.1f} s"
         )
 
-        t = time.perf_counter()
-        count = 0
-        with AnyReader([bag]) as reader:
-            topics = ("/camera/depth/image_rect_raw", "/camera/color/image_raw")
-            conns = [c for c in reader.connections if c.topic in topics]
-            for conn, _, raw in reader.messages(connections=conns):
-                msg = reader.deserialize(raw, conn.msgtype)
-                count += int(msg.height > 0)  # type: ignore[attr-defined]
-        t_read = time.perf_counter() - t
-        assert count == 2 * n
-
         store = create_store(tmp / "write.zarr")
         hw = (store.meta.height, store.meta.width)
         fitted = [fit_depth(u, hw).astype(np.float32) * np.float32(0.001) for u in depth_u]
         small = [np.ascontiguousarray(cv2.resize(c, (hw[1], hw[0]), interpolation=cv2.INTER_NEAREST)) for c in colour_u]
-        t = time.perf_counter()
-        with ShardWriter(
-            store,
-            "bench",
-            source=Source("ros", "bench", "0" * 64),
-            sequence="bench",
-            intrinsics=camera_intrinsics(hw[1], hw[0]),
-            with_color=True,
-        ) as writer:
-            for i in range(n):
-                writer.append(fitted[i % len(fitted)], timestamp_ns=i, color=small[i % len(small)])
-            writer.commit()
-        t_write = time.perf_counter() - t
-
-        from depthkit.store.ids import file_sha256
-
-        t = time.perf_counter()
-        file_sha256(bag)
-        t_hash = time.perf_counter() - t
-
-        store = create_store(tmp / "ingest.zarr")
-        t = time.perf_counter()
-        result = ingest_recording(store, bag, IngestOptions(align_color=True))
-        t_ingest = time.perf_counter() - t
-        assert result.n_frames == n and store.shard(result.shard_id).extra["color_aligned"]
+        times: dict[str, list[float]] = {"read": [], "write": [], "hash": [], "ingest": []}
+        for r in range(rounds):  # interleaved, so that a slow spell of the machine touches every stage
+            times["read"].append(_read_all(bag, ("/camera/depth/image_rect_raw", "/camera/color/image_raw"), 2 * n))
+            times["write"].append(_write_all(tmp / f"write{r}.zarr", fitted, small, n))
+            t = time.perf_counter()
+            file_sha256(bag)
+            times["hash"].append(time.perf_counter() - t)
+            store = create_store(tmp / f"ingest{r}.zarr")
+            t = time.perf_counter()
+            result = ingest_recording(store, bag, IngestOptions(align_color=True))
+            times["ingest"].append(time.perf_counter() - t)
+            assert result.n_frames == n and store.shard(result.shard_id).extra["color_aligned"]
+        t_read, t_write, t_hash, t_ingest = (float(np.median(v)) for v in times.values())
 
         fps_read, fps_write, fps_ingest = n / t_read, n / t_write, n / t_ingest
         slower = min(fps_read, fps_write)
@@ -190,8 +203,10 @@ def aligned(n: int, unique: int) -> None:
         print(f"(c) sha256 of the recording               : {n / t_hash:8.0f} frames/s")
         print(
             f"    ingest --align-color end to end       : {fps_ingest:8.0f} frames/s "
-            f"= {fps_ingest / slower:.2f}x the slower stage (target >= 0.80)"
+            f"= {fps_ingest / slower:.2f}x the slower stage (target >= 0.80), "
+            f"{fps_ingest * t_hash / n:.2f}x the sha256 alone"
         )
+        print(f"    (medians of {rounds} interleaved rounds)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -200,6 +215,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--unique", type=int, default=60, help="distinct synthetic frames, cycled")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds; medians are printed")
     ap.add_argument("--memory", action="store_true", help="peak RSS for two recording lengths instead")
     ap.add_argument("--sizes", default="500,5000", help="recording lengths for --memory")
     ap.add_argument("--rss-child", type=Path, help=argparse.SUPPRESS)
@@ -208,7 +224,7 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.aligned:
-        return aligned(args.aligned, min(args.unique, 10))
+        return aligned(args.aligned, min(args.unique, 10), args.rounds)
     if args.rss_child:
         return _rss_child(args.rss_child)
     if args.memory:
@@ -225,40 +241,19 @@ def main() -> None:
         size_mb = bag.stat().st_size / 1e6
         print(f"{n} frames {w}x{h} 16UC1, ROS1 bag of {size_mb:.0f} MB written in {time.perf_counter() - t:.1f} s")
 
-        # (a) rosbags read + deserialize
-        t = time.perf_counter()
-        count = 0
-        with AnyReader([bag]) as reader:
-            conns = [c for c in reader.connections if c.topic == "/camera/depth/image_rect_raw"]
-            for conn, _, raw in reader.messages(connections=conns):
-                msg = reader.deserialize(raw, conn.msgtype)
-                count += int(msg.height > 0)  # type: ignore[attr-defined]
-        t_read = time.perf_counter() - t
-        assert count == n
-
-        # (b) store writing alone, frames already at store size
-        store = create_store(tmp / "write.zarr")
+        store = create_store(tmp / "fit.zarr")
         hw = (store.meta.height, store.meta.width)
         fitted = [fit_depth(u, hw).astype(np.float32) * np.float32(0.001) for u in unique]
-        t = time.perf_counter()
-        with ShardWriter(
-            store,
-            "bench",
-            source=Source("ros", "bench", "0" * 64),
-            sequence="bench",
-            intrinsics=camera_intrinsics(hw[1], hw[0]),
-        ) as writer:
-            for i in range(n):
-                writer.append(fitted[i % len(fitted)], timestamp_ns=i)
-            writer.commit()
-        t_write = time.perf_counter() - t
-
-        # ingest, end to end
-        store = create_store(tmp / "ingest.zarr")
-        t = time.perf_counter()
-        result = ingest_recording(store, bag)
-        t_ingest = time.perf_counter() - t
-        assert result.n_frames == n
+        times: dict[str, list[float]] = {"read": [], "write": [], "ingest": []}
+        for r in range(args.rounds):  # interleaved, so that a slow spell of the machine touches every stage
+            times["read"].append(_read_all(bag, ("/camera/depth/image_rect_raw",), n))  # (a)
+            times["write"].append(_write_all(tmp / f"write{r}.zarr", fitted, None, n))  # (b)
+            store = create_store(tmp / f"ingest{r}.zarr")
+            t = time.perf_counter()
+            result = ingest_recording(store, bag)
+            times["ingest"].append(time.perf_counter() - t)
+            assert result.n_frames == n
+        t_read, t_write, t_ingest = (float(np.median(v)) for v in times.values())
 
         fps_read, fps_write, fps_ingest = n / t_read, n / t_write, n / t_ingest
         slower = min(fps_read, fps_write)
@@ -268,6 +263,7 @@ def main() -> None:
             f"    ingest end to end        : {fps_ingest:8.0f} frames/s "
             f"= {fps_ingest / slower:.2f}x the slower stage (target >= 0.80)"
         )
+        print(f"    (medians of {args.rounds} interleaved rounds)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -135,6 +135,8 @@ def train_models(args: argparse.Namespace, store: str, out: Path) -> list[Method
     }
     for name, (run, options) in runs.items():
         t = time.perf_counter()
+        if not (run / "last.pt").exists():  # stopped before its first epoch ended: nothing to keep
+            (run / "config.json").unlink(missing_ok=True)
         cfg = CPNTrainConfig(out=str(run), resume=(run / "last.pt").exists(), **common, **options)
         train_cpn(cfg, say=print)
         print(f"{name}: trained in {time.perf_counter() - t:.0f} s")

@@ -2,7 +2,10 @@
 
 Colour is paired with each depth frame by the nearest header stamp within half a frame
 period of the depth stream (from its StreamInfo fps, else the median stamp interval).
-The colour camera's intrinsics and the depth-to-colour extrinsics are read here too, for
+The stamps come from `Recording.heads`: in an indexed ROS1 bag with uncompressed chunks
+(what ``rosbag record`` writes by default) a few bytes of each message are
+read in place, so this pass costs almost nothing beside the main one. The colour camera's
+intrinsics and the depth-to-colour extrinsics are read here too, for
 `depthkit.ingest.ros.align`.
 """
 
@@ -258,7 +261,7 @@ def plan_frames(rec: Recording, streams: Streams, opts: IngestOptions, fps: floa
     depth_stamps: list[int] = []
     color_stamps: list[int] = []
     topics = [streams.depth.topic] + ([streams.color.topic] if streams.color else [])
-    for topic, log_ns, raw in rec.messages(topics):
+    for topic, log_ns, raw in rec.heads(topics):
         try:
             stamp = stamp_or_log_time(dec.parse_stamp(raw, rec.serialization), log_ns)
         except dec.DecodeError as exc:

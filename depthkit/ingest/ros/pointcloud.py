@@ -47,7 +47,10 @@ CloudAxes = Literal["optical", "body"]
 AXES: tuple[CloudAxes, ...] = ("optical", "body")
 AXES_WORDS: dict[str, str] = {"optical": "optical axes, z forward", "body": "body axes, x forward"}
 _MIN_FORWARD = 0.95  # share of the finite, non-zero points in front of the camera in the right convention
-_MAX_RESIDUAL = 0.1  # RMS pixel residual of a fit, as a share of the cloud's larger side
+# RMS pixel residual of a fit, as a share of the cloud's larger side. A distorted lens's cloud
+# (one point per raw pixel on its undistorted ray) misses a pinhole grid by about 0.3-2 % of
+# the side for radial k1 from -0.2 to 0.6 at a 64 deg field of view; scattered points by a third.
+_MAX_RESIDUAL = 0.1
 _FIT_TRIES = 3  # clouds with enough points that fit neither convention before the topic is refused
 
 

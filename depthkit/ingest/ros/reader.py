@@ -16,15 +16,22 @@ message names ``--recover``, which reads it record by record (`depthkit.ingest.r
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Collection, Iterator
+import heapq
+import os
+from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Connection
+from rosbags.rosbag1 import Reader as Reader1
+from rosbags.rosbag1.reader import Compression, Header, RecordType, read_uint32
+from rosbags.rosbag1.reader import decompressors as ros1_decompressors
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros.stream import (
+    HEAD_BYTES,
     CorruptRecordingError,
     Recording,
     TopicInfo,
@@ -76,6 +83,27 @@ def _storage_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
 
 
+def _uncompressed(reader: Reader1, conns: Sequence[Connection]) -> bool:
+    none = ros1_decompressors[Compression.NONE.value]
+    return all(reader.chunks[e.chunk_pos].decompressor is none for c in conns for e in reader.indexes[c.id])
+
+
+def _ros1_heads(reader: Reader1, conns: Sequence[Connection], size: int) -> Iterator[tuple[str, int, bytes]]:
+    """The first `size` bytes of each message of `conns` in an indexed ROS1 bag with
+    uncompressed chunks, in the order rosbags yields them, read in place: the planning pass
+    reads a few bytes of each message instead of the whole recording."""
+    assert reader.bio is not None
+    bio, topic_of = reader.bio, {c.id: c.topic for c in conns}
+    for entry in heapq.merge(*(reader.indexes[c.id] for c in conns)):
+        bio.seek(reader.chunks[entry.chunk_pos].datapos + entry.offset)
+        while (header := Header.read(bio)).get_uint8("op") == RecordType.CONNECTION:
+            bio.seek(read_uint32(bio), os.SEEK_CUR)
+        if header.get_uint8("op") != RecordType.MSGDATA:
+            raise ValueError("expected a message data record at an index entry")
+        length = read_uint32(bio)
+        yield topic_of[header.get_uint32("conn")], entry.time, bio.read(min(length, size))
+
+
 class _RosbagsRecording(Recording):
     def __init__(self, path: Path, parts: list[Path]) -> None:
         self.path = path
@@ -110,6 +138,24 @@ class _RosbagsRecording(Recording):
         except IngestError:
             raise
         except Exception as exc:  # a corrupt chunk surfaces as whatever its decoder raises
+            raise self._corrupt(exc) from None
+
+    def heads(self, topics: Collection[str], size: int = HEAD_BYTES) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        wanted = set(topics)
+        try:
+            for reader in self._readers:
+                conns = [c for c in reader.connections if c.topic in wanted]
+                if not conns:
+                    continue
+                inner = reader.readers
+                if len(inner) == 1 and isinstance(inner[0], Reader1) and _uncompressed(inner[0], conns):
+                    yield from _ros1_heads(inner[0], conns, size)
+                else:
+                    for conn, t, raw in reader.messages(connections=conns):
+                        yield conn.topic, t, raw[:size]
+        except IngestError:
+            raise
+        except Exception as exc:  # as in `messages`
             raise self._corrupt(exc) from None
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:

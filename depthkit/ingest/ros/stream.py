@@ -16,9 +16,10 @@ from rosbags.typesys.store import Typestore
 
 from depthkit.ingest.errors import IngestError
 
-__all__ = ["CorruptRecordingError", "Recording", "Serialization", "TopicInfo", "tolerant_deserialize"]
+__all__ = ["HEAD_BYTES", "CorruptRecordingError", "Recording", "Serialization", "TopicInfo", "tolerant_deserialize"]
 
 Serialization = Literal["ros1", "cdr"]
+HEAD_BYTES = 64  # a std_msgs/Header's seq and stamp, with room for a CDR encapsulation
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,13 @@ class Recording:
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
         raise NotImplementedError
+
+    def heads(self, topics: Collection[str], size: int = HEAD_BYTES) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        """Like `messages`, with the first `size` bytes of each message: enough for its header
+        stamp, which is all the planning pass needs. Readers that can seek to a message read
+        no more than that; this default reads each whole message."""
+        for topic, log_ns, raw in self.messages(topics):
+            yield topic, log_ns, raw[:size]
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
         raise NotImplementedError

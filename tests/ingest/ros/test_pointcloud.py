@@ -128,3 +128,38 @@ def test_unorganised_cloud_is_refused_per_frame(tmp_path: Path) -> None:
     with pytest.raises(DepthkitError, match=r"flat\.bag: .*not organised \(height 1"):
         ingest_recording(store, rec, IngestOptions(bad_frames="fail", intrinsics=Intrinsics(*K)))
     assert not list(store.shard_ids())
+
+
+def _lens_cloud(k1: float, h: int = SRC_H, w: int = SRC_W) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
+    """(h, w, 3) optical points of a camera with radial distortion `k1` (one point per raw
+    pixel on the ray the driver's undistortion gives it, as Kinect-style drivers publish),
+    with their depth; the camera's own intrinsics."""
+    k = Intrinsics(0.8 * w, 0.8 * w, (w - 1) / 2, (h - 1) / 2)
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    xd, yd = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+    xu, yu = xd.copy(), yd.copy()
+    for _ in range(60):  # x_d = x_u (1 + k1 r_u^2), inverted by fixed-point iteration
+        r2 = xu**2 + yu**2
+        xu, yu = xd / (1 + k1 * r2), yd / (1 + k1 * r2)
+    z = 1.5 + 0.5 * (u / w) + 0.2 * np.sin(v / 9)
+    return np.stack([xu * z, yu * z, z], axis=-1).astype(np.float32), z.astype(np.float32), k
+
+
+@pytest.mark.parametrize("k1", [-0.1, 0.3])  # barrel and pincushion
+def test_a_distorted_lens_cloud_fits_and_keeps_its_depth(tmp_path: Path, k1: float) -> None:
+    """Lens distortion moves the points off a pinhole grid by a few pixels, far inside the fit's
+    limit (10 % of the side, RMS): such a cloud is accepted, its depth stored as it is."""
+    xyz, z, k = _lens_cloud(k1)
+    fit = fit_cloud(xyz[..., 0], xyz[..., 1], xyz[..., 2])
+    assert isinstance(fit, CloudFit) and fit.axes == "optical"
+    assert 0.1 < fit.residual_px < 0.03 * SRC_W  # off the pinhole grid, yet well inside the limit
+    assert fit.intrinsics.fx == pytest.approx(k.fx, rel=0.15) and fit.intrinsics.cx == pytest.approx(k.cx, abs=0.5)
+    rec = _write_points(tmp_path / "lens.bag", [xyz, xyz])
+    store = small_store(tmp_path / "s.zarr")
+    result = ingest_recording(store, rec)
+    shard = store.shard(result.shard_id)
+    assert result.n_frames == 2 and shard.extra["cloud_axes"] == "optical"
+    want, valid = expected_depth(z)
+    got = shard.read(["depth", "valid"])
+    np.testing.assert_array_equal(got["valid"][0], valid)
+    np.testing.assert_allclose(got["depth"][0] / 1000.0, want, atol=0.0006)
