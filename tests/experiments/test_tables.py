@@ -67,7 +67,12 @@ def test_table2_flies_three_methods_with_intervals_and_resumes(tmp_path: Path, s
         assert len(list((out / "tune" / method.replace(" ", "_")).iterdir())) == 2
     assert not (out / "tune" / "blind_CPN").exists()
     assert "Wilson" in table and "chosen on seed 0" in table
+    blind = out / "blind-hold"  # a training stopped before its first epoch ended: only its config is there
+    for f in blind.iterdir():
+        if f.name != "config.json":
+            f.unlink()
     again = _run("table2.py", *args)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "collected and built" in again.stdout and again.stdout.count("trained in") == 3
+    assert (blind / "best.pt").is_file()  # trained again from the start
     assert (out / "table.md").read_text().count("chosen on seed") == 1
