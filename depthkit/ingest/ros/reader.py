@@ -127,35 +127,28 @@ class _RosbagsRecording(Recording):
         self.topics = counts
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        return self._read(topics, None)
+
+    def heads(self, topics: Collection[str], size: int = HEAD_BYTES) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        return self._read(topics, size)
+
+    def _read(self, topics: Collection[str], size: int | None) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        """Whole messages, or (`size`) their first bytes, read in place where the bag allows."""
         wanted = set(topics)
         try:
             for reader in self._readers:
                 conns = [c for c in reader.connections if c.topic in wanted]
                 if not conns:
                     continue
+                bag = reader.readers[0] if len(reader.readers) == 1 else None
+                if size is not None and isinstance(bag, Reader1) and _uncompressed(bag, conns):
+                    yield from _ros1_heads(bag, conns, size)
+                    continue
                 for conn, t, raw in reader.messages(connections=conns):
-                    yield conn.topic, t, raw
+                    yield conn.topic, t, raw if size is None else raw[:size]
         except IngestError:
             raise
         except Exception as exc:  # a corrupt chunk surfaces as whatever its decoder raises
-            raise self._corrupt(exc) from None
-
-    def heads(self, topics: Collection[str], size: int = HEAD_BYTES) -> Iterator[tuple[str, int, bytes | memoryview]]:
-        wanted = set(topics)
-        try:
-            for reader in self._readers:
-                conns = [c for c in reader.connections if c.topic in wanted]
-                if not conns:
-                    continue
-                inner = reader.readers
-                if len(inner) == 1 and isinstance(inner[0], Reader1) and _uncompressed(inner[0], conns):
-                    yield from _ros1_heads(inner[0], conns, size)
-                else:
-                    for conn, t, raw in reader.messages(connections=conns):
-                        yield conn.topic, t, raw[:size]
-        except IngestError:
-            raise
-        except Exception as exc:  # as in `messages`
             raise self._corrupt(exc) from None
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
