@@ -8,7 +8,20 @@ from typing import Annotated
 
 import typer
 
-from cli.common import StorageOptionArg, add_command, say, storage_options
+from cli.common import (
+    AT_LEAST_1,
+    BATCH,
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    SEED,
+    SPEED,
+    WORKERS,
+    StorageOptionArg,
+    add_command,
+    say,
+    storage_options,
+)
 from cli.train import NprocArg
 
 __all__ = ["register"]
@@ -26,15 +39,17 @@ def cpn(
         bool, typer.Option("--blind", help="Ablation: state and actions only (zeros for the latent)")
     ] = False,
     size: Annotated[str | None, typer.Option(help="End-to-end input HxW, e.g. 135x240")] = None,
-    epochs: Annotated[int, typer.Option(help="Epochs in all (--resume: up to)")] = 30,
-    batch: Annotated[int, typer.Option(help="Datapoints per step, all processes together")] = 64,
-    lr: Annotated[float, typer.Option(help="Adam learning rate")] = 5e-5,
-    val: Annotated[float, typer.Option(help="Fraction of episodes for validation")] = 0.2,
-    seed: Annotated[int, typer.Option(help="Seed")] = 0,
+    epochs: Annotated[int, typer.Option(help="Epochs in all (--resume: up to)"), AT_LEAST_1] = 30,
+    batch: Annotated[int, typer.Option(help="Datapoints per step, all processes together"), BATCH] = 64,
+    lr: Annotated[float, typer.Option(help="Adam learning rate"), POSITIVE] = 5e-5,
+    val: Annotated[float, typer.Option(help="Fraction of episodes for validation"), FRACTION] = 0.2,
+    seed: Annotated[int, typer.Option(help="Seed"), SEED] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out/last.pt")] = False,
     precision: Annotated[
         str, typer.Option(help="auto | fp32 | bf16 autocast (auto: bf16 where it is native)")
     ] = "auto",
+    lr_schedule: Annotated[str, typer.Option(help="constant | cosine (to 0 at the last epoch)")] = "constant",
+    warmup: Annotated[int, typer.Option(help="Optimiser steps of linear learning-rate warm-up"), NON_NEGATIVE] = 0,
     storage_option: StorageOptionArg = None,
     nproc: NprocArg = 1,
 ) -> None:
@@ -65,6 +80,8 @@ def cpn(
         blind=blind,
         size=size,
         precision=precision,
+        lr_schedule=lr_schedule,
+        warmup=warmup,
         storage_options=storage_options(storage_option),
     )
     run = train_cpn(cfg, say=say)
@@ -77,15 +94,19 @@ def nav(
     vae: Annotated[str | None, typer.Option(help="seVAE checkpoint whose encoder feeds the CPN")] = None,
     name: Annotated[str | None, typer.Option(help="Method name in the table")] = None,
     preset: Annotated[str, typer.Option(help="sparse, medium, dense or all")] = "all",
-    runs: Annotated[int, typer.Option(help="Runs per preset")] = 20,
-    distance: Annotated[float, typer.Option(help="Course length (m)")] = 150.0,
-    speed: Annotated[float, typer.Option(help="Forward speed (m/s)")] = 1.0,
-    seed: Annotated[int, typer.Option(help="Seed of worlds and starts")] = 0,
+    runs: Annotated[int, typer.Option(help="Runs per preset"), AT_LEAST_1] = 20,
+    distance: Annotated[float, typer.Option(help="Course length (m)"), POSITIVE] = 150.0,
+    speed: Annotated[float, typer.Option(help="Forward speed (m/s)"), SPEED] = 1.0,
+    seed: Annotated[int, typer.Option(help="Seed of worlds and starts"), SEED] = 0,
     out: Annotated[Path, typer.Option(help="Folder for the table and pictures")] = Path("nav-eval"),
-    sensor_noise: Annotated[bool, typer.Option(help="Stereo-like noise on the rendered depth")] = False,
-    workers: Annotated[int, typer.Option(help="Runs in parallel processes")] = 1,
-    threshold: Annotated[float, typer.Option(help="Planner: safe when the score is at most this")] = 0.5,
-    neighbours: Annotated[int, typer.Option(help="Planner: yaw neighbours on each side that must be safe too")] = 0,
+    sensor_noise: Annotated[
+        bool, typer.Option(help="The sim's sensor noise on the flight camera (as ingest sim --sensor-noise)")
+    ] = False,
+    workers: Annotated[int, typer.Option(help="Runs in parallel processes"), WORKERS] = 1,
+    threshold: Annotated[float, typer.Option(help="Planner: safe when the score is at most this"), POSITIVE] = 0.5,
+    neighbours: Annotated[
+        int, typer.Option(help="Planner: yaw neighbours on each side that must be safe too"), NON_NEGATIVE
+    ] = 0,
     precision: Annotated[str, typer.Option(help="auto | fp32 | bf16 autocast for the encoder and the CPN")] = "auto",
     rrd: Annotated[
         Path | None, typer.Option(help="Also write every run to this .rrd file for the Rerun viewer (depthkit[view])")

@@ -9,6 +9,12 @@ from typing import Annotated
 import typer
 
 from cli.common import (
+    AT_LEAST_1,
+    FRACTION,
+    NON_NEGATIVE,
+    SEED,
+    SPEED,
+    Bounds,
     SchedulerArg,
     StorageOptionArg,
     WorkersArg,
@@ -25,24 +31,30 @@ __all__ = ["register"]
 def collect(
     store: Annotated[str, typer.Argument(help="Store path or URL (created when missing)")],
     preset: Annotated[str, typer.Option(help="sparse, medium or dense")] = "dense",
-    episodes: Annotated[int, typer.Option(help="Number of episodes")] = 20,
-    seed: Annotated[int, typer.Option(help="Seed")] = 0,
-    timeout: Annotated[float, typer.Option(help="Episode time limit (s)")] = 30.0,
-    horizon: Annotated[int, typer.Option(help="Action steps T per sequence")] = 15,
-    v_max: Annotated[float, typer.Option(help="Top speed (m/s)")] = 2.0,
-    radius: Annotated[float, typer.Option(help="Robot collision radius (m)")] = 0.3,
-    per_world: Annotated[int, typer.Option(help="Episodes per world")] = 20,
-    heading: Annotated[float, typer.Option(help="Start heading within ± this many degrees of +x")] = 180.0,
+    episodes: Annotated[int, typer.Option(help="Number of episodes"), AT_LEAST_1] = 20,
+    seed: Annotated[int, typer.Option(help="Seed"), SEED] = 0,
+    timeout: Annotated[float, typer.Option(help="Episode time limit (s)"), Bounds(0, 86400, low_open=True)] = 30.0,
+    horizon: Annotated[int, typer.Option(help="Action steps T per sequence"), Bounds(1, 1000)] = 15,
+    v_max: Annotated[float, typer.Option(help="Top speed (m/s)"), SPEED] = 2.0,
+    radius: Annotated[float, typer.Option(help="Robot collision radius (m)"), Bounds(0, 10, low_open=True)] = 0.3,
+    per_world: Annotated[int, typer.Option(help="Episodes per world"), AT_LEAST_1] = 20,
+    heading: Annotated[
+        float, typer.Option(help="Start heading within ± this many degrees of +x"), Bounds(0, 180)
+    ] = 180.0,
     alternatives: Annotated[
-        int, typer.Option(help="Random primitives also flown from each step's state (counterfactual labels)")
+        int,
+        typer.Option(help="Random primitives also flown from each step's state (counterfactual labels)"),
+        Bounds(0, 1000),
     ] = 0,
     planner: Annotated[
         str | None,
         typer.Option(help="Fly the planner instead of random primitives, scored by 'oracle' (the world) or a CPN"),
     ] = None,
     vae: Annotated[str | None, typer.Option(help="seVAE checkpoint for a --planner CPN that reads latents")] = None,
-    explore: Annotated[float, typer.Option(help="With --planner: chance a horizon-long block is random")] = 0.25,
-    speed: Annotated[float, typer.Option(help="With --planner: commanded speed (m/s)")] = 1.5,
+    explore: Annotated[
+        float, typer.Option(help="With --planner: chance a horizon-long block is random"), Bounds(0, 1)
+    ] = 0.25,
+    speed: Annotated[float, typer.Option(help="With --planner: commanded speed (m/s)"), SPEED] = 1.5,
     backend: Annotated[str, typer.Option(help="egl or osmesa")] = "egl",
     replace: Annotated[bool, typer.Option(help="Collect again what exists")] = False,
     storage_option: StorageOptionArg = None,
@@ -118,12 +130,12 @@ def collect(
 def build(
     store: Annotated[str, typer.Argument(help="Store path or URL")],
     flip: Annotated[bool, typer.Option(help="Add left-right mirrored datapoints")] = False,
-    balance: Annotated[float | None, typer.Option(help="Replicate positives up to this ratio")] = None,
+    balance: Annotated[float | None, typer.Option(help="Replicate positives up to this ratio"), FRACTION] = None,
     out: Annotated[str, typer.Option(help="Name of the datapoint set")] = "default",
     pad: Annotated[
         str, typer.Option(help="Horizon padding after a crash: hold (the last action) or random (per step)")
     ] = "hold",
-    seed: Annotated[int, typer.Option(help="Seed of the random padding")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of the random padding"), SEED] = 0,
     storage_option: StorageOptionArg = None,
 ) -> None:
     """Build CPN datapoints (index, action sequences, labels) from the episodes."""
@@ -165,7 +177,7 @@ def stats(
 def plot(
     store: Annotated[str, typer.Argument(help="Store path or URL")],
     out: Annotated[Path, typer.Argument(help="PNG to write")],
-    episode: Annotated[int, typer.Option(help="Episode number within the world")] = 0,
+    episode: Annotated[int, typer.Option(help="Episode number within the world"), NON_NEGATIVE] = 0,
     shard: Annotated[str | None, typer.Option(help="Episode shard (world); default the first")] = None,
     storage_option: StorageOptionArg = None,
 ) -> None:

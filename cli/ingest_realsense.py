@@ -7,7 +7,18 @@ from typing import Annotated
 
 import typer
 
-from cli.common import SchedulerArg, StorageOptionArg, WorkersArg, add_command, parallel, say, storage_options
+from cli.common import (
+    AT_LEAST_1,
+    NON_NEGATIVE,
+    Bounds,
+    SchedulerArg,
+    StorageOptionArg,
+    WorkersArg,
+    add_command,
+    parallel,
+    say,
+    storage_options,
+)
 
 __all__ = ["register"]
 
@@ -17,11 +28,15 @@ def realsense(
     recordings: Annotated[list[Path], typer.Argument(help=".bag, .db3, .mcap files or ROS2 bag folders")],
     depth_topic: Annotated[str | None, typer.Option(help="Depth topic, where several exist")] = None,
     color_topic: Annotated[str | None, typer.Option(help="Colour topic, where several exist")] = None,
-    every: Annotated[int, typer.Option(help="Keep every N-th depth frame")] = 1,
-    min_interval: Annotated[float, typer.Option(help="Keep frames at least this many seconds apart")] = 0.0,
-    max_frames: Annotated[int | None, typer.Option(help="At most this many frames per recording")] = None,
+    every: Annotated[int, typer.Option(help="Keep every N-th depth frame"), AT_LEAST_1] = 1,
+    min_interval: Annotated[
+        float, typer.Option(help="Keep frames at least this many seconds apart"), NON_NEGATIVE
+    ] = 0.0,
+    max_frames: Annotated[int | None, typer.Option(help="At most this many frames per recording"), AT_LEAST_1] = None,
     depth_units: Annotated[
-        float | None, typer.Option(help="Metres per raw depth unit (default: the recording's, else 0.001)")
+        float | None,
+        typer.Option(help="Metres per raw depth unit (default: the recording's, else 0.001)"),
+        Bounds(0, 1, low_open=True),
     ] = None,
     intrinsics: Annotated[
         str | None, typer.Option(help="fx,fy,cx,cy at the recording's resolution (overrides camera_info)")
@@ -29,7 +44,8 @@ def realsense(
     fit: Annotated[str, typer.Option(help="crop (keep aspect) or stretch to the store size")] = "crop",
     replace: Annotated[bool, typer.Option(help="Re-ingest recordings already in the store")] = False,
     bad_frames: Annotated[
-        str, typer.Option(help="skip (count and leave out) or fail on a corrupt frame inside a recording")
+        str,
+        typer.Option(help="skip (count and leave out) or fail on a corrupt frame or damaged chunk inside a recording"),
     ] = "skip",
     fail_fast: Annotated[bool, typer.Option(help="Stop a batch at the first recording that fails")] = False,
     recover: Annotated[

@@ -8,6 +8,8 @@ from typing import Annotated
 import typer
 
 from cli.common import (
+    AT_LEAST_1,
+    SEED,
     SchedulerArg,
     StorageOptionArg,
     WorkersArg,
@@ -35,9 +37,11 @@ class Backend(StrEnum):
 def sim(
     store: Annotated[str, typer.Argument(help="Store path or URL (created if missing)")],
     preset: Annotated[Preset, typer.Option(help="Obstacle density (the paper's radii)")] = Preset.medium,
-    worlds: Annotated[int, typer.Option(help="Number of worlds, one shard each")] = 1,
-    frames_per_world: Annotated[int, typer.Option(help="Frames rendered along a flight through each world")] = 64,
-    seed: Annotated[int, typer.Option(help="Seed; the same seed gives the same data")] = 0,
+    worlds: Annotated[int, typer.Option(help="Number of worlds, one shard each"), AT_LEAST_1] = 1,
+    frames_per_world: Annotated[
+        int, typer.Option(help="Frames rendered along a flight through each world"), AT_LEAST_1
+    ] = 64,
+    seed: Annotated[int, typer.Option(help="Seed; the same seed gives the same data"), SEED] = 0,
     sensor_noise: Annotated[bool, typer.Option(help="Stereo-like noise, shadows, thin dropouts")] = False,
     backend: Annotated[Backend, typer.Option(help="Offscreen OpenGL backend")] = Backend.egl,
     replace: Annotated[bool, typer.Option(help="Re-render shards that already exist")] = False,

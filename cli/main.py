@@ -16,6 +16,8 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    # plain help: option names whole at 80 columns and flags without a value placeholder
+    rich_markup_mode=None,
 )
 for _module in (
     store_commands,

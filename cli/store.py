@@ -8,17 +8,23 @@ from typing import Annotated
 
 import typer
 
-from cli.common import StorageOptionArg, add_command, say, storage_options
+from cli.common import WORKERS, Bounds, StorageOptionArg, add_command, say, storage_options
 
 __all__ = ["register"]
+
+FRAME_SIDE = Bounds(1, 8192)  # what the store format allows (schemas/store.schema.json)
 
 
 def init(
     store: Annotated[str, typer.Argument(help="Path or URL of the new store")],
-    height: Annotated[int, typer.Option(help="Frame height in pixels")] = 270,
-    width: Annotated[int, typer.Option(help="Frame width in pixels")] = 480,
-    max_depth: Annotated[float, typer.Option(help="Sensor range in metres; farther is invalid")] = 10.0,
-    depth_unit: Annotated[float, typer.Option(help="Metres per stored depth unit")] = 0.001,
+    height: Annotated[int, typer.Option(help="Frame height in pixels"), FRAME_SIDE] = 270,
+    width: Annotated[int, typer.Option(help="Frame width in pixels"), FRAME_SIDE] = 480,
+    max_depth: Annotated[
+        float, typer.Option(help="Sensor range in metres; farther is invalid"), Bounds(0, 1000, low_open=True)
+    ] = 10.0,
+    depth_unit: Annotated[
+        float, typer.Option(help="Metres per stored depth unit"), Bounds(0, 1, low_open=True)
+    ] = 0.001,
     storage_option: StorageOptionArg = None,
 ) -> None:
     """Create an empty store."""
@@ -40,7 +46,7 @@ def info(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON")] = False,
     storage_option: StorageOptionArg = None,
 ) -> None:
-    """Shards, frames per source kind, labeled frames, size on disk."""
+    """Shards, frames per source kind, labeled frames, episodes, datapoint sets, latents, size on disk."""
     from depthkit.store.summary import summarize_store  # local stores: read without zarr
 
     summary = summarize_store(store, storage_options(storage_option))
@@ -51,9 +57,20 @@ def info(
         f"{summary['path']}: {summary['format']} v{summary['version']}, "
         f"{summary['height']}x{summary['width']}, max depth {summary['max_depth_m']} m"
     )
-    say(f"  {summary['shards']} shards, {summary['frames']} frames, {summary['labeled_frames']} labeled")
+    episodes = summary["episodes"]
+    if summary["shards"] or not episodes["shards"]:
+        with_latents = summary["shards_with_latents"]
+        latents = f", latents in {with_latents} of {summary['shards']} shards" if with_latents else ""
+        say(f"  {summary['shards']} shards, {summary['frames']} frames, {summary['labeled_frames']} labeled{latents}")
     for kind, k in sorted(summary["kinds"].items()):
         say(f"  {kind:10s} {k['shards']:5d} shards {k['frames']:8d} frames {k['labeled_frames']:8d} labeled")
+    if episodes["shards"]:
+        say(
+            f"  {episodes['shards']} episode shards, {episodes['episodes']} episodes, {episodes['steps']} steps, "
+            f"latents in {episodes['with_latents']} of {episodes['shards']} shards"
+        )
+    for name, n in summary["datapoint_sets"].items():
+        say(f"  datapoint set {name!r}: {n} datapoints")
     mb = summary["bytes_on_disk"] / 1e6
     ratio = summary["compression_ratio"]
     say(f"  {mb:.1f} MB on disk, " + (f"compression x{ratio}" if ratio is not None else "no frames stored yet"))
@@ -65,8 +82,8 @@ def info(
             )
     if summary["stale_staging"]:
         say(
-            f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from killed writers; "
-            "safe to delete when no ingest runs)"
+            f"  {len(summary['stale_staging'])} unfinished shard(s) in .staging (from writers at work or "
+            "killed ones; 'depthkit gc' removes those no running writer holds)"
         )
     for u in summary["unfinished"]:
         since = "no start time" if u["age_s"] is None else f"started {u['age_s']} s ago"
@@ -82,7 +99,10 @@ def gc(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Only list what would be removed")] = False,
     storage_option: StorageOptionArg = None,
 ) -> None:
-    """Remove what killed writers left (unfinished shards, staging folders), once old enough."""
+    """Remove what killed writers left (unfinished shards, staging folders), once old enough.
+
+    What a running writer holds (its heartbeat is fresh) is never removed, however old.
+    """
     from depthkit.store.gc import gc_store, parse_age
 
     age = parse_age(older_than)
@@ -93,7 +113,8 @@ def gc(
         say(f"{'would remove' if dry_run else 'removed'} {path}")
     say(
         f"{report.store}: {len(report.removed)} removed, {len(report.finished)} rewrite(s) finished, "
-        f"{len(report.kept)} younger than {older_than} left alone" + (" (dry run)" if dry_run else "")
+        f"{len(report.kept)} younger than {older_than} left alone, {len(report.live)} held by writers at work"
+        + (" (dry run)" if dry_run else "")
     )
 
 
@@ -101,7 +122,7 @@ def check(
     store: Annotated[str, typer.Argument(help="Store path or URL")],
     deep: Annotated[bool, typer.Option(help="Decode and checksum every chunk of every frame")] = False,
     repair: Annotated[bool, typer.Option(help="Reinstate shards parked by a killed --replace")] = False,
-    workers: Annotated[int, typer.Option(min=1, help="Threads decoding with --deep")] = 2,
+    workers: Annotated[int, typer.Option(help="Threads decoding with --deep"), WORKERS] = 2,
     storage_option: StorageOptionArg = None,
 ) -> None:
     """Verify every shard against the format; exit 1 when anything is wrong."""
@@ -115,23 +136,21 @@ def check(
         raise typer.Exit(code=1)
 
 
-def migrate(store: Annotated[str, typer.Argument(help="Store path (local)")]) -> None:
+def migrate(
+    store: Annotated[str, typer.Argument(help="Store path or URL (format 1 stores: local only)")],
+    storage_option: StorageOptionArg = None,
+) -> None:
     """Upgrade a store to the current format version."""
-    from depthkit.errors import InputError
-    from depthkit.store.location import parse_location
     from depthkit.store.migrate import migrate as run_migrations
 
-    if not parse_location(store).is_local:
-        raise InputError(f"{store}: migrate upgrades local stores (older formats were never written elsewhere)")
-
-    passed = run_migrations(store)
+    passed = run_migrations(store, storage_options(storage_option))
     say(f"{store}: migrated from version {passed[0]}" if passed else f"{store}: already at the current version")
 
 
 def preview(
     store: Annotated[str, typer.Argument(help="Store path or URL")],
     out: Annotated[Path, typer.Argument(help="PNG file to write")],
-    n: Annotated[int, typer.Option(help="Number of frames")] = 16,
+    n: Annotated[int, typer.Option(help="Number of frames"), Bounds(1, 1024)] = 16,
     shard: Annotated[str | None, typer.Option(help="Only this shard")] = None,
     storage_option: StorageOptionArg = None,
 ) -> None:

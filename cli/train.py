@@ -9,6 +9,13 @@ from typing import Annotated, Any
 import typer
 
 from cli.common import (
+    AT_LEAST_1,
+    BATCH,
+    MAX_WORKERS,
+    NON_NEGATIVE,
+    POSITIVE,
+    SEED,
+    Bounds,
     SchedulerArg,
     StorageOptionArg,
     WorkersArg,
@@ -28,6 +35,7 @@ NprocArg = Annotated[
         help="Training processes on this machine: runs the command again under torchrun"
         " (DDP: gloo on CPUs, NCCL on GPUs)"
     ),
+    Bounds(1, MAX_WORKERS),
 ]
 
 
@@ -35,16 +43,24 @@ def sevae(
     store: Annotated[str, typer.Argument(help="Store path or URL")],
     out: Annotated[Path, typer.Option(help="Run directory (config, metrics, pictures, checkpoints)")],
     split: Annotated[str | None, typer.Option(help="Split name (see 'depthkit split')  [default: default]")] = None,
-    epochs: Annotated[int | None, typer.Option(help="Epochs in all (--resume: up to)  [default: 40]")] = None,
-    batch: Annotated[
-        int | None, typer.Option(help="Frames per step, all processes together (split over --nproc)  [default: 64]")
+    epochs: Annotated[
+        int | None, typer.Option(help="Epochs in all (--resume: up to)  [default: 40]"), AT_LEAST_1
     ] = None,
-    lr: Annotated[float | None, typer.Option(help="Adam learning rate  [default: 1e-4]")] = None,
-    beta: Annotated[float | None, typer.Option(help="KL weight beta, scaled by J/(H*W)  [default: 1]")] = None,
+    batch: Annotated[
+        int | None,
+        typer.Option(help="Frames per step, all processes together (split over --nproc)  [default: 64]"),
+        BATCH,
+    ] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate  [default: 1e-4]"), POSITIVE] = None,
+    beta: Annotated[
+        float | None, typer.Option(help="KL weight beta, scaled by J/(H*W)  [default: 1]"), NON_NEGATIVE
+    ] = None,
     vanilla: Annotated[bool, typer.Option("--vanilla", help="Unweighted loss (nu = 1): the vanilla VAE")] = False,
     size: Annotated[str | None, typer.Option(help="Model input HxW, e.g. 135x240  [default: the store's]")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed of init, order, flips  [default: 0]")] = None,
-    workers: Annotated[int | None, typer.Option(help="DataLoader worker processes  [default: 2]")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of init, order, flips  [default: 0]"), SEED] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="DataLoader worker processes  [default: 2]"), Bounds(0, MAX_WORKERS)
+    ] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from last.pt")] = False,
     flip: Annotated[bool, typer.Option("--flip", help="Mirror training images at random (the paper does not)")] = False,
     precision: Annotated[
@@ -54,11 +70,25 @@ def sevae(
         ),
     ] = None,
     val_every: Annotated[
-        int | None, typer.Option(help="Validate after every N-th epoch and after the last  [default: 1]")
+        int | None, typer.Option(help="Validate after every N-th epoch and after the last  [default: 1]"), AT_LEAST_1
     ] = None,
     cache: Annotated[
         bool,
         typer.Option("--cache", help="Hold the training frames in memory at the input size (H*W*9 bytes per frame)"),
+    ] = False,
+    weights: Annotated[
+        str | None,
+        typer.Option(help="image | batch: thin-pixel weights per image (the paper) or per batch  [default: image]"),
+    ] = None,
+    lr_schedule: Annotated[
+        str | None, typer.Option(help="constant | cosine (to 0 at the last epoch)  [default: constant]")
+    ] = None,
+    warmup: Annotated[
+        int | None, typer.Option(help="Optimiser steps of linear learning-rate warm-up  [default: 0]"), NON_NEGATIVE
+    ] = None,
+    proposals: Annotated[
+        bool,
+        typer.Option("--proposals", help="Weigh proposals (label auto --propose) as thin on frames without labels"),
     ] = False,
     storage_option: StorageOptionArg = None,
     nproc: NprocArg = 1,
@@ -83,6 +113,9 @@ def sevae(
         "workers": workers,
         "precision": precision,
         "val_every": val_every,
+        "weights": weights,
+        "lr_schedule": lr_schedule,
+        "warmup": warmup,
     }
     changes: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if vanilla:
@@ -91,6 +124,8 @@ def sevae(
         changes["flip"] = True
     if cache:
         changes["cache"] = True
+    if proposals:
+        changes["proposals"] = True
     changes["storage_options"] = storage_options(storage_option)
     config = resume_config(out, store=store, **changes) if resume else SeVAEConfig(store=store, out=str(out), **changes)
     result = train_sevae(config, say=say)
@@ -145,7 +180,7 @@ def recon(
 def encode(
     store: Annotated[str, typer.Argument(help="Store path or URL (writable)")],
     checkpoint: Annotated[Path, typer.Option(help="seVAE checkpoint")],
-    batch: Annotated[int, typer.Option(help="Frames per forward pass")] = 64,
+    batch: Annotated[int, typer.Option(help="Frames per forward pass"), BATCH] = 64,
     precision: Annotated[str, typer.Option(help="auto | fp32 | bf16 autocast")] = "auto",
     storage_option: StorageOptionArg = None,
     workers: WorkersArg = None,
@@ -170,8 +205,23 @@ def encode(
             describe=lambda s: f"{s['frames']} latents",
         )
         return
-    for shard_id, n in encode_store(store, checkpoint, batch=batch, precision=precision, storage_options=options):
-        say(f"{shard_id}: {n} latents")
+    from depthkit.progress import make_progress
+    from depthkit.store import open_store
+
+    total = sum(sh.n_frames for sh in open_store(store, storage_options=options).shards())
+    with make_progress() as progress:
+        task = progress.add_task("encode", total=total, rate="frames")
+        done = dict(
+            encode_store(
+                store,
+                checkpoint,
+                batch=batch,
+                precision=precision,
+                storage_options=options,
+                advance=lambda n: progress.advance(task, n),
+            )
+        )
+    say(f"{store}: latents of {sum(done.values())} frames in {len(done)} shards")
 
 
 def export_model(

@@ -20,7 +20,7 @@ def view(
     shards: Annotated[list[str] | None, typer.Option("--shards", help="Only these shards (repeatable)")] = None,
     frames: Annotated[str | None, typer.Option(help="Frames START:STOP within each shard or episode")] = None,
     episodes: Annotated[
-        str | None, typer.Option(help="Collision episodes instead of frames: all, START:STOP or N per shard")
+        str | None, typer.Option(help="Collision episodes instead of frames: all, START:STOP or one episode number")
     ] = None,
     proposals: Annotated[bool, typer.Option("--proposals", help="Weigh proposed thin labels too")] = False,
     serve: Annotated[bool, typer.Option("--serve", help="Then serve it in the web viewer (until Ctrl-C)")] = False,
@@ -36,7 +36,7 @@ def view(
 
     require_rerun()
     with make_progress() as progress:
-        task = progress.add_task("view", total=None, rate="frames")
+        task = progress.add_task("view", total=None, rate="frames")  # the total is set before the first frame
         summary = view_store(
             store,
             out,
@@ -45,6 +45,7 @@ def view(
             episodes=episodes,
             include_proposals=proposals,
             progress=lambda n: progress.advance(task, n),
+            on_total=lambda n: progress.update(task, total=n),
             storage_options=storage_options(storage_option),
         )
     what = "episodes" if episodes is not None else "shards"

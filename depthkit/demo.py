@@ -89,7 +89,7 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
     )
 
     say("3/7 split and export")
-    split = make_split(store, val=0.25)
+    split = make_split(store, val=0.25, replace=True)  # the demo can run again over its own folder
     for row in split_table(store, split):
         say(f"    {row['kind']:10s} train {row['train']:4d}  val {row['val']:4d}")
     made["export"] = export_split(store, out / "export" / "val.h5", side="val", overwrite=True)
@@ -110,10 +110,22 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print, size: Demo
             resume=(run / "last.pt").exists(),
         )
         runs[name] = train_sevae(cfg, say=lambda _m: None).checkpoint
+    short_run = (
+        f"The demo trains each model for {n.sevae_epochs} epoch{'s' if n.sevae_epochs != 1 else ''} only, "
+        "so blurry reconstructions are expected. "
+        f"Train longer for sharp ones: depthkit train sevae {store_path} --out runs/sevae --epochs 40"
+    )
     recon = evaluate_recon(
-        store_path, split="default", side="val", checkpoints=[runs["sevae"], runs["vae"]], fft=True, out=out / "recon"
+        store_path,
+        split="default",
+        side="val",
+        checkpoints=[runs["sevae"], runs["vae"]],
+        fft=True,
+        out=out / "recon",
+        caption=short_run,
     )
     say(recon.markdown)
+    say(f"    {short_run}")
     made["recon"] = out / "recon"
 
     say("5/7 collision episodes in a dense world")

@@ -13,6 +13,7 @@ __all__ = [
     "DepthkitError",
     "InputError",
     "ShardExistsError",
+    "StagingLostError",
     "StoreError",
     "StoreNotFoundError",
     "StoreVersionError",
@@ -46,3 +47,8 @@ class StoreVersionError(StoreError):
 
 class ShardExistsError(StoreError, FileExistsError):
     """A shard with that id is already committed."""
+
+
+class StagingLostError(StoreError):
+    """What a writer built was removed before it committed (by ``depthkit gc``, after the
+    writer had stopped renewing its heartbeat): nothing was committed."""

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depthkit import viz
+from depthkit import figures, viz
 from depthkit.errors import InputError
 from depthkit.label.weights import WeightConfig, thin_weights
 from depthkit.store.store import Store
@@ -57,7 +57,7 @@ def frame_tiles(store: Store, shard_id: str, frame: int, tile_height: int) -> li
         ),
     ]
     heat, top = weight_tile(depth, valid, inst, thin_ids, store.meta.max_depth_m)
-    tiles.append(viz.label_tile(viz.resize(heat, tile_height), f"weights nu (max {top:.0f})"))
+    tiles.append(viz.label_tile(viz.resize(heat, tile_height), f"weights ν (max {top:.0f})"))
     return tiles
 
 
@@ -74,4 +74,23 @@ def preview(store: Store, out: str | Path, *, n: int = 16, shard_id: str | None 
     for p in picks:
         sid, i = frames[p]
         tiles.append(np.concatenate(frame_tiles(store, sid, i, tile_height), axis=1))
-    return viz.save_png(out, viz.grid(tiles, columns=2 if len(tiles) > 4 else 1))
+    sheet = viz.grid(tiles, columns=2 if len(tiles) > 4 else 1)
+    width = sheet.shape[1]
+    bars = [
+        figures.depth_scale_bar(width, store.meta.max_depth_m),
+        figures.scale_bar(width, _weight_colours(), 0.0, 1.0, "weights ν (share of the tile's max ν)"),
+    ]
+    return figures.save_image(
+        out,
+        np.concatenate([sheet, *bars], axis=0),
+        title=f"depthkit preview of {store.path}",
+        description=(
+            f"{len(tiles)} frames, each: depth, valid mask, instances (thin ones yellow, outlined red), "
+            "seVAE loss weights ν over grey depth (thin obstacles outlined cyan)"
+        ),
+    )
+
+
+def _weight_colours() -> np.ndarray:
+    """The 256 colours of `viz.colorize_heat`, low to high."""
+    return viz.colorize_heat(np.linspace(0.0, 1.0, 256)[None], vmax=1.0)[0]

@@ -1,7 +1,9 @@
 """Pictures: colour-mapped depth, masks and instance maps, and contact sheets of them.
 
-Every picture depthkit writes goes through these few functions, so depth looks the same
-in previews, training montages and evaluation figures.
+Every picture depthkit writes colours depth through these few functions, so depth looks the
+same in previews, training montages and evaluation figures (`depthkit.figures` gives
+matplotlib the same colours, and writes every picture with its title in the PNG).
+`save_png` writes plain data images (the COCO export's frames).
 """
 
 from __future__ import annotations
@@ -69,13 +71,10 @@ def colorize_heat(values: np.ndarray, vmax: float | None = None) -> np.ndarray:
 
 
 def label_tile(rgb: np.ndarray, text: str) -> np.ndarray:
-    out = np.ascontiguousarray(rgb.copy())
-    scale = min(max(0.35, out.shape[0] / 400), 0.6)
-    cv2.putText(out, text, (4, int(14 * scale / 0.35)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(
-        out, text, (4, int(14 * scale / 0.35)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA
-    )
-    return out
+    """`rgb` with `text` on a band above it (`depthkit.figures.draw_label`): the label never hides pixels."""
+    from depthkit.figures import draw_label
+
+    return draw_label(rgb, text)
 
 
 def grid(tiles: Sequence[np.ndarray], columns: int, pad: int = 2) -> np.ndarray:

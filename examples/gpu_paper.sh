@@ -81,7 +81,7 @@ for preset in $PRESETS; do
 done
 wait_all "${pids[@]}"
 if [ -f "$FIXTURE" ]; then depthkit ingest realsense "$STORE" "$FIXTURE" >/dev/null; fi
-depthkit split "$STORE" --val 0.2 >/dev/null
+depthkit split "$STORE" --val 0.2 --replace >/dev/null  # the same split again on a resumed run
 
 stage "Table I models: seVAE and vanilla VAE, $VAE_EPOCHS epochs each"
 depthkit train sevae "$STORE" --out "$WORK/sevae" --epochs "$VAE_EPOCHS" --batch "$VAE_BATCH" \

@@ -17,7 +17,7 @@ depthkit ingest sim "$STORE" --preset dense --worlds 20 --frames-per-world 200 -
 depthkit label auto "$STORE" --propose                       # thin flags + proposals for real frames
 depthkit label export "$STORE" "$WORK/to-label"              # correct the proposals in CVAT / Label Studio,
 # depthkit label import "$STORE" "$WORK/to-label/annotations/instances_default.json"
-depthkit split "$STORE" --val 0.2
+depthkit split "$STORE" --val 0.2 --replace   # a run again reassigns (deterministic)
 depthkit preview "$STORE" "$WORK/preview.png" --n 16
 depthkit train sevae "$STORE" --out "$WORK/sevae" --epochs 40 --batch 64
 depthkit eval recon "$STORE" --checkpoint "$WORK/sevae/last.pt" --fft --out "$WORK/recon"

@@ -17,7 +17,7 @@ for preset in sparse medium dense; do
   depthkit ingest sim "$STORE" --preset "$preset" --worlds 14 --frames-per-world 250 --sensor-noise --seed 1
 done
 if [ -n "$NYU" ]; then depthkit ingest nyu "$STORE" "$NYU"; depthkit label auto "$STORE"; fi
-depthkit split "$STORE" --val 0.2
+depthkit split "$STORE" --val 0.2 --replace   # a run again reassigns (deterministic)
 depthkit train sevae "$STORE" --out "$WORK/sevae" --epochs 40
 depthkit train sevae "$STORE" --out "$WORK/vae" --epochs 40 --vanilla
 depthkit eval recon "$STORE" --checkpoint "$WORK/sevae/last.pt" --checkpoint "$WORK/vae/last.pt" --fft \

@@ -9,9 +9,19 @@ thin-obstacle MSE well below vanilla's and FFT's, with whole-image MSE not far a
 The paper's training set carried thin-obstacle labels on about a third of its images (21,000
 of 35,000 simulated and 1,000 of 31,000 real frames); the rest trained the seVAE unweighted.
 ``--labeled-share S`` (default 1/3) mirrors that: after the split, thin labels are kept on
-evenly spread training-side simulated sequences until their images with thin obstacles are a
-share S of all training images, and withheld (thin flags cleared) on the others; the
-validation side keeps all its labels, so the table is measured the same way for every model.
+training-side simulated images with thin obstacles until they are a share S of all training
+images, and withheld (thin flags cleared) on the others; the validation side keeps all its
+labels, so the table is measured the same way for every model. ``--label-unit image`` (the
+default, the paper's per-image share) spreads the labelled images evenly over the frames of
+every world, at an offset drawn from ``--label-seed``; ``--label-unit world`` keeps them on
+whole worlds instead (few distinct rods, which the seVAE can memorise).
+
+The paper's seVAE trained on clean simulated and noisy real images; the flights encode clean
+renders. ``--clean-share C`` (default 0.5) renders the simulated worlds both ways, each world
+with the sim's sensor noise and without (the same views), so that clean renders are a share C
+of the simulated images: every world in the more common kind, the first ones also in the
+other (C = 0: noisy only, as before; C = 1: clean only). A world's two renders are one
+sequence, so the split keeps them on one side.
 
 The budget is ``--budget`` sample-steps per model (frames seen in training, default 600,000),
 turned into whole epochs. Training runs in ``--curve`` segments; after each, the model's
@@ -23,6 +33,8 @@ command again after an interruption.
 
 Usage: python experiments/table1.py [--out experiments/out/table1] [--presets sparse,medium,dense]
        [--worlds 17] [--frames 200] [--budget 600000] [--curve 6] [--labeled-share 0.333]
+       [--label-unit image|world] [--clean-share 0.5] [--weights image|batch] [--world-seed 1]
+       [--lr 5e-4] [--lr-schedule constant|cosine] [--warmup 0]
        [--models sevae,vae] [--parallel] [--compare CKPT ...]
 """
 
@@ -55,13 +67,20 @@ SPLIT = "table1"
 CURVE_FIELDS = ["model", "epoch", "sample_steps", "sim_entire_mse", "sim_thin_mse", "real_entire_mse", "seconds"]
 
 
-def share_labels(store: Store, train: list[tuple[str, np.ndarray]], share: float) -> tuple[int, int]:
-    """Keep thin labels on the fewest evenly spread training-side sim sequences whose images
-    with thin obstacles make up `share` of all training images; clear them on the others.
+def share_labels(
+    store: Store, train: list[tuple[str, np.ndarray]], share: float, unit: str = "image", seed: int = 0
+) -> tuple[int, int]:
+    """Keep thin labels on training-side sim images with thin obstacles that make up `share` of
+    all training images, spread over the frames of every world (``unit="image"``) or kept on
+    whole worlds (``unit="world"``); clear them on the other training images.
 
     A sim object is thin by its width (`THIN_LIMIT_M`, the rule the renderer labels by), so the
     labels can be restored: running again with another share gives the same store as running
     with that share at first. Returns (labeled images, training images)."""
+    if unit == "image":
+        return _share_labels_per_image(store, train, share, seed)
+    if unit != "world":
+        raise SystemExit(f"--label-unit must be image or world, got {unit!r}")
     sim = sorted(sid for sid, _ in train if store.shard(sid).kind == "sim")
     total = sum(len(frames) for _, frames in train)
     truth, labeled = {}, {}
@@ -83,17 +102,88 @@ def share_labels(store: Store, train: list[tuple[str, np.ndarray]], share: float
     return sum(labeled[sid] for sid in kept), total
 
 
-def prepare(out: Path, presets: list[str], worlds: int, frames: int, share: float) -> int:
+def labeled_frames(thin_frames: dict[str, np.ndarray], count: int, seed: int) -> dict[str, np.ndarray]:
+    """`count` frames taken from every shard's `thin_frames` in proportion to their number
+    (largest remainders, ties in id order), evenly spaced within each shard from an offset
+    that (seed, shard) fixes."""
+    total = sum(len(f) for f in thin_frames.values())
+    count = min(count, total)
+    quota = {sid: count * len(f) / total if total else 0.0 for sid, f in thin_frames.items()}
+    take = {sid: int(q) for sid, q in quota.items()}
+    spare = count - sum(take.values())
+    for sid in sorted(quota, key=lambda k: (-(quota[k] - take[k]), k))[:spare]:
+        take[sid] += 1
+    out = {}
+    for sid, frames in thin_frames.items():
+        n, m = take[sid], len(frames)
+        offset = np.random.default_rng([seed, *sid.encode()]).random()
+        out[sid] = frames[np.floor((np.arange(n) + offset) * m / max(n, 1)).astype(np.int64)] if n else frames[:0]
+    return out
+
+
+def _share_labels_per_image(
+    store: Store, train: list[tuple[str, np.ndarray]], share: float, seed: int
+) -> tuple[int, int]:
+    total = sum(len(frames) for _, frames in train)
+    truth, thin_frames = {}, {}
+    for sid, frames in train:
+        if store.shard(sid).kind != "sim":
+            continue
+        table = store.shard(sid).objects()
+        truth[sid] = np.asarray(table["width_m"]) < THIN_LIMIT_M
+        with_thin = np.unique(np.asarray(table["frame"])[truth[sid]])
+        thin_frames[sid] = with_thin[np.isin(with_thin, frames)]  # training-side frames only
+    chosen = labeled_frames(thin_frames, math.ceil(share * total - 1e-9), seed)
+    for sid, frames in train:
+        if sid not in truth:
+            continue
+        table = store.shard(sid).objects()
+        frame = np.asarray(table["frame"])
+        # labels stay on the chosen frames and on frames off the training side
+        want = truth[sid] & (np.isin(frame, chosen[sid]) | ~np.isin(frame, frames))
+        if not np.array_equal(np.asarray(table["thin"], dtype=bool), want):
+            table["thin"] = want
+            rewrite_labels(store, sid, objects=table)
+    return sum(len(f) for f in chosen.values()), total
+
+
+def render_counts(worlds: int, clean_share: float) -> tuple[int, int]:
+    """(worlds rendered clean, worlds rendered with sensor noise) for a clean share of the renders."""
+    if not 0 <= clean_share <= 1:
+        raise SystemExit(f"--clean-share must lie in [0, 1], got {clean_share}")
+    if clean_share >= 0.5:
+        return worlds, round(worlds * (1 - clean_share) / clean_share)
+    return round(worlds * clean_share / (1 - clean_share)), worlds
+
+
+def prepare(
+    out: Path,
+    presets: list[str],
+    worlds: int,
+    frames: int,
+    share: float,
+    *,
+    clean_share: float = 0.5,
+    label_unit: str = "image",
+    label_seed: int = 0,
+    world_seed: int = 1,
+) -> int:
     """Render, ingest the fixture, split once, share the labels; the number of training frames."""
     store = create_store(out / "store.zarr", exist_ok=True)
-    for preset in presets:  # worlds already in the store are skipped
-        ingest_sim(store, preset=preset, worlds=worlds, frames_per_world=frames, sensor_noise=True, seed=1)
+    clean, noisy = render_counts(worlds, clean_share)
+    for preset in presets:  # worlds already in the store are skipped; one world's renders share its views
+        for n, sensor_noise in ((noisy, True), (clean, False)):
+            if n:
+                ingest_sim(
+                    store, preset=preset, worlds=n, frames_per_world=frames, sensor_noise=sensor_noise, seed=world_seed
+                )
+    print(f"sim worlds per preset: {clean} rendered clean, {noisy} with sensor noise")
     if FIXTURE.is_dir():
         ingest_many(store, sorted(FIXTURE.glob("*.bag")), say=print)
     # the split is made once: sharing labels changes the strata a new split would balance
     split = load_split(store, SPLIT) if SPLIT in split_names(store) else make_split(store, name=SPLIT, val=0.2, seed=0)
     train = split.frames(store, "train")
-    labeled, total = share_labels(store, train, share)
+    labeled, total = share_labels(store, train, share, label_unit, label_seed)
     print(f"thin labels on {labeled} of {total} training images ({100 * labeled / max(total, 1):.0f} %)")
     for row in split_table(store, split):
         print(f"{row['kind']:10s} train {row['train']:5d} val {row['val']:5d} labeled train {row['train_labeled']}")
@@ -112,6 +202,9 @@ class ModelJob:
     batch: int
     lr: float
     threads: int
+    weights: str = "image"
+    lr_schedule: str = "constant"
+    warmup: int = 0
 
 
 def _curve_rows(path: Path) -> list[dict[str, str]]:
@@ -141,6 +234,9 @@ def train_model(job: ModelJob) -> str:
             epochs=epochs,
             batch=job.batch,
             lr=job.lr,
+            lr_schedule=job.lr_schedule,
+            warmup=job.warmup,
+            weights=job.weights,
             size="135x240",
             vanilla=job.vanilla,
             workers=1 if job.threads < 2 else 2,
@@ -217,6 +313,13 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=5e-4)
     ap.add_argument("--labeled-share", type=float, default=1 / 3, help="share of training images with thin labels")
+    ap.add_argument("--label-unit", default="image", choices=["image", "world"], help="labels kept per image or world")
+    ap.add_argument("--label-seed", type=int, default=0, help="where in each world the labelled images start")
+    ap.add_argument("--world-seed", type=int, default=1, help="seed of the simulated worlds (tune on another)")
+    ap.add_argument("--clean-share", type=float, default=0.5, help="share of sim renders without sensor noise")
+    ap.add_argument("--weights", default="image", choices=["image", "batch"], help="seVAE nu per image or per batch")
+    ap.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
+    ap.add_argument("--warmup", type=int, default=0, help="optimiser steps of linear learning-rate warm-up")
     ap.add_argument("--models", default="sevae,vae", help="which to train: sevae, vae or both")
     ap.add_argument("--name", default="", help="suffix of the run folders (sevae<name>, vae<name>)")
     ap.add_argument("--parallel", action="store_true", help="train the models at once, one process each")
@@ -226,7 +329,17 @@ def main() -> None:
     out = Path(args.out)
     t0 = time.perf_counter()
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
-    train_frames = prepare(out, presets, args.worlds, args.frames, args.labeled_share)
+    train_frames = prepare(
+        out,
+        presets,
+        args.worlds,
+        args.frames,
+        args.labeled_share,
+        clean_share=args.clean_share,
+        label_unit=args.label_unit,
+        label_seed=args.label_seed,
+        world_seed=args.world_seed,
+    )
     epochs = args.epochs or max(1, math.ceil(args.budget / train_frames))
     print(f"data ready in {time.perf_counter() - t0:.0f} s; {epochs} epochs of {train_frames} frames per model")
     chosen = [m.strip() for m in args.models.split(",") if m.strip()]
@@ -244,6 +357,9 @@ def main() -> None:
             batch=args.batch,
             lr=args.lr,
             threads=threads,
+            weights=args.weights,
+            lr_schedule=args.lr_schedule,
+            warmup=args.warmup,
         )
         for name, vanilla in (("sevae", False), ("vae", True))
         if name in chosen

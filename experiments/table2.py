@@ -17,7 +17,10 @@ The recipe that flew best at a CPU budget, end to end:
    seVAE-CPN's setting;
 4. **Table II**: `--runs` courses per preset per method with seed `--seed` at `--speed`
    (the paper's 20 runs at 1.0 m/s by default), each method at its own setting, with the 95 %
-   Wilson interval of every success rate and what each collision hit.
+   Wilson interval of every success rate and what each collision hit. With `--sensor-noise`
+   the table is flown a second time with the sim's sensor noise on the flight camera (the
+   model of ``ingest sim --sensor-noise``: depth noise, stereo shadows, thin-obstacle
+   dropouts), into `--out`/sensor-noise/table.md, at the settings chosen on clean flights.
 
 Every stage keeps what it made under `--out` and is skipped when run again (collected worlds,
 datapoints, finished training runs, flown evaluations), so an interrupted run resumes where
@@ -25,7 +28,8 @@ it stopped. A long job (hours on a 2-core CPU): run it in the background.
 
 Usage: python experiments/table2.py --vae experiments/out/table1/sevae/last.pt [--out experiments/out/table2]
        [--episodes 540] [--epochs 5] [--runs 20] [--speed 1.0] [--settings 0.5:0,0.15:1,0.15:2,0.3:2]
-       [--tune-runs 3] [--tune-methods seVAE-CPN,end-to-end] [--workers 2]
+       [--tune-runs 3] [--tune-methods seVAE-CPN,end-to-end] [--workers 2] [--sensor-noise]
+       [--lr 5e-4] [--lr-schedule constant|cosine] [--warmup 0]
 """
 
 from __future__ import annotations
@@ -73,6 +77,10 @@ def main() -> None:
     ap.add_argument("--distance", type=float, default=150.0)
     ap.add_argument("--speed", type=float, default=1.0, help="course (and collection) speed, m/s")
     ap.add_argument("--workers", type=int, default=2, help="processes that collect and fly")
+    ap.add_argument("--sensor-noise", action="store_true", help="fly the table again with a noisy flight camera")
+    ap.add_argument("--lr", type=float, default=5e-4, help="Adam learning rate of every network")
+    ap.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
+    ap.add_argument("--warmup", type=int, default=0, help="optimiser steps of linear learning-rate warm-up")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -84,6 +92,9 @@ def main() -> None:
         settings.setdefault(m.name, settings[tuned[0]])
     table = fly(args, models, settings, out)
     print(table)
+    if args.sensor_noise:
+        print("with sensor noise on the flight camera:")
+        print(fly(args, models, settings, out, sensor_noise=True))
     print(PAPER)
     print(f"total {time.perf_counter() - t0:.0f} s; files in {out}")
 
@@ -127,7 +138,15 @@ def collect(args: argparse.Namespace, out: Path) -> str:
 
 def train_models(args: argparse.Namespace, store: str, out: Path) -> list[Method]:
     """The three networks, each for `--epochs` (a finished run is left as it is)."""
-    common: dict[str, Any] = {"store": store, "datapoints": args.pad, "batch": 64, "lr": 5e-4, "epochs": args.epochs}
+    common: dict[str, Any] = {
+        "store": store,
+        "datapoints": args.pad,
+        "batch": 64,
+        "lr": args.lr,
+        "lr_schedule": args.lr_schedule,
+        "warmup": args.warmup,
+        "epochs": args.epochs,
+    }
     runs = {
         "seVAE-CPN": (out / f"cpn-{args.pad}", {"vae": args.vae}),
         "end-to-end": (out / f"e2e-{args.pad}", {"vae": None, "end_to_end": True, "size": "135x240"}),
@@ -169,7 +188,13 @@ def parse_settings(text: str) -> list[tuple[float, int]]:
 
 
 def flown(
-    args: argparse.Namespace, method: Method, setting: tuple[float, int], runs: int, seed: int, folder: Path
+    args: argparse.Namespace,
+    method: Method,
+    setting: tuple[float, int],
+    runs: int,
+    seed: int,
+    folder: Path,
+    sensor_noise: bool = False,
 ) -> list[dict[str, Any]]:
     """The runs of `method` on `runs` courses per preset (`seed`) at `setting` (threshold,
     margin), flown into `folder` unless a finished evaluation of as many runs is there."""
@@ -179,7 +204,16 @@ def flown(
             return rows
     threshold, margin = setting
     config = NavConfig(distance_m=args.distance, speed=args.speed, threshold=threshold, neighbours=margin)
-    evaluate_nav([method], list(PRESETS), runs=runs, seed=seed, config=config, out=folder, workers=args.workers)
+    evaluate_nav(
+        [method],
+        list(PRESETS),
+        runs=runs,
+        seed=seed,
+        config=config,
+        out=folder,
+        workers=args.workers,
+        sensor_noise=sensor_noise,
+    )
     return [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line]
 
 
@@ -197,18 +231,30 @@ def choose_setting(args: argparse.Namespace, method: Method, out: Path) -> tuple
     return best[0]
 
 
-def fly(args: argparse.Namespace, methods: list[Method], settings: dict[str, tuple[float, int]], out: Path) -> str:
-    """Every method on the table's courses at its own setting; one table of them all."""
+def fly(
+    args: argparse.Namespace,
+    methods: list[Method],
+    settings: dict[str, tuple[float, int]],
+    out: Path,
+    sensor_noise: bool = False,
+) -> str:
+    """Every method on the table's courses at its own setting; one table of them all (in
+    `out`, or `out`/sensor-noise when the flight camera is noisy)."""
     rows: list[dict[str, Any]] = []
+    nav = "nav-sensor-noise" if sensor_noise else "nav"
     for method in methods:
-        folder = out / "nav" / method.name.replace(" ", "_")
-        rows += flown(args, method, settings[method.name], args.runs, args.seed, folder)
+        folder = out / nav / method.name.replace(" ", "_")
+        rows += flown(args, method, settings[method.name], args.runs, args.seed, folder, sensor_noise)
     names = [m.name for m in methods]
+    if sensor_noise:
+        out = out / "sensor-noise"
+        out.mkdir(parents=True, exist_ok=True)
     write_table(out, summarize(rows, names, list(PRESETS)), names, list(PRESETS))
     chosen = ", ".join(f"{n} {t}/±{m}" for n, (t, m) in settings.items())
+    camera = "noisy flight camera (sim sensor noise)" if sensor_noise else "clean flight camera"
     note = (
-        f"\n{args.runs} runs per preset per method, {args.distance:.0f} m at {args.speed} m/s, seed {args.seed}; "
-        f"planner threshold/margin chosen on seed {args.tune_seed}: {chosen}\n"
+        f"\n{args.runs} runs per preset per method, {args.distance:.0f} m at {args.speed} m/s, seed {args.seed}, "
+        f"{camera}; planner threshold/margin chosen on seed {args.tune_seed}: {chosen}\n"
     )
     with open(out / "table.md", "a") as f:
         f.write(note)

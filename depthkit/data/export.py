@@ -10,8 +10,6 @@ Described by ``schemas/export.schema.json``.
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal, cast
@@ -25,6 +23,7 @@ from depthkit import __version__
 from depthkit.data.errors import DataError
 from depthkit.data.splits import Side, load_split
 from depthkit.label.weights import WeightConfig, thin_instance_ids, thin_weights
+from depthkit.outputs import output_target, replacing_file, replacing_folder
 from depthkit.progress import make_progress
 from depthkit.store import FRAMES_PER_SHARD
 from depthkit.store.schema import validate
@@ -93,7 +92,8 @@ def export_split(
         raise DataError(f"{out}: unknown export format {format!r} (hdf5 or zarr)")
     if depth_dtype not in ("uint16", "float32"):
         raise DataError(f"{out}: depth must be uint16 or float32, got {depth_dtype!r}")
-    if out.exists() and not overwrite:
+    target = output_target(out, folder=format == "zarr")  # a device, fifo or socket: refused before any work
+    if target.exists() and not overwrite:
         raise DataError(f"{out}: already exists (use --overwrite)")
     cfg = weights or WeightConfig()
     sel = load_split(store, split).frames(store, side)
@@ -105,9 +105,9 @@ def export_split(
     attrs = _attrs(store, split, side, depth_dtype, shard_ids, cfg, n, include_proposals)
     validate(attrs, "export.schema.json", None, str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     dtypes = {"depth": depth_dtype, "valid": "bool", "weight": "float32", "instances": "uint16"}
-    try:
+    # built under a temporary name, then moved over `out` in one step; a failure removes only that
+    with replacing_folder(out) if format == "zarr" else replacing_file(out) as tmp:
         sink = _Sink(tmp, format, n, (h, w), dtypes, attrs)
         row = 0
         with make_progress() as progress, sink:
@@ -141,15 +141,6 @@ def export_split(
                     )
                     row += m
                     progress.advance(task, m)
-        if out.exists():
-            shutil.rmtree(out) if out.is_dir() else out.unlink()
-        os.rename(tmp, out)
-    except BaseException:
-        if tmp.is_dir():
-            shutil.rmtree(tmp, ignore_errors=True)
-        elif tmp.exists():
-            tmp.unlink()
-        raise
     return out
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import warnings
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, cast
 
@@ -25,7 +26,7 @@ from depthkit.store import format as fmt
 from depthkit.store.schema import validate
 from depthkit.store.store import Shard, Store, utc_now
 
-__all__ = ["Side", "Split", "load_split", "make_split", "split_names", "split_table"]
+__all__ = ["Side", "Split", "load_split", "make_split", "split_names", "split_table", "split_warnings"]
 
 Side = Literal["train", "val"]
 
@@ -57,16 +58,18 @@ class Split:
         """(shard id, frame indices) of `side`, in store order."""
         out: list[tuple[str, np.ndarray]] = []
         for shard in store.shards():
-            if self.by == "sequence":
-                if self.side_of_sequence(shard.sequence) == side:
-                    out.append((shard.id, np.arange(shard.n_frames)))
-                continue
-            keep = [
-                i for i in range(shard.n_frames) if (_unit_hash(self.seed, shard.id, i) < self.val) == (side == "val")
-            ]
-            if keep:
-                out.append((shard.id, np.asarray(keep, dtype=np.int64)))
+            keep = self.shard_frames(shard, side)
+            if keep.size:
+                out.append((shard.id, keep))
         return out
+
+    def shard_frames(self, shard: Shard, side: Side) -> np.ndarray:
+        """The frame indices of `shard` on `side` (empty when none are)."""
+        if self.by == "sequence":
+            on_side = self.side_of_sequence(shard.sequence) == side
+            return np.arange(shard.n_frames if on_side else 0, dtype=np.int64)
+        keep = [i for i in range(shard.n_frames) if (_unit_hash(self.seed, shard.id, i) < self.val) == (side == "val")]
+        return np.asarray(keep, dtype=np.int64)
 
     def to_attrs(self) -> dict[str, Any]:
         return {
@@ -134,8 +137,15 @@ def make_split(
     seed: int = 0,
     by: Literal["sequence", "frame"] = "sequence",
     use_official: bool = True,
+    replace: bool = False,
+    on_shard: Callable[[str], None] | None = None,
 ) -> Split:
-    """Assign every sequence (or frame) to train or val and keep the split in the store."""
+    """Assign every sequence (or frame) to train or val and keep the split in the store.
+
+    An existing split of the same name is kept unless `replace`: exports and trainings refer
+    to splits by name, so a silent reassignment would change what they read. `on_shard` is
+    called with each shard id as it is read (by sequence only; by frame no shard is read).
+    """
     store.require_writable()
     if not 0.0 < val < 1.0:
         raise DataError(f"{store.path}: --val must be between 0 and 1, got {val}")
@@ -143,6 +153,11 @@ def make_split(
         raise DataError(f"{store.path}: --by must be 'sequence' or 'frame', got {by!r}")
     if not name or "/" in name:
         raise DataError(f"{store.path}: invalid split name {name!r}")
+    if name in split_names(store) and not replace:
+        raise DataError(
+            f"{store.path}/{fmt.SPLITS}/{name}: a split of that name exists; pass --replace to make it anew "
+            "or --name for another"
+        )
     sequences: dict[str, Side] = {}
     if by == "sequence":
         sizes: dict[str, int] = defaultdict(int)
@@ -154,6 +169,8 @@ def make_split(
             side = _official_side(shard) if use_official else None
             if side is not None:
                 official[shard.sequence] = side
+            if on_shard is not None:
+                on_shard(shard.id)
         sequences.update(official)
         free = [seq for seq in strata if seq not in official]
         sequences.update(_balance(free, sizes, strata, val, seed))
@@ -192,19 +209,25 @@ def load_split(store: Store, name: str) -> Split:
     )
 
 
-def split_table(store: Store, split: Split) -> list[dict[str, Any]]:
-    """Frames per side per source kind, labeled frames, and distance from the target ratio."""
+def split_table(store: Store, split: Split, on_shard: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Frames per side per source kind, labeled frames, and distance from the target ratio.
+
+    `on_shard` is called with each shard id once its frames are counted.
+    """
     rows: dict[str, dict[str, Any]] = {}
-    for side in ("train", "val"):
-        for shard_id, frames in split.frames(store, side):
-            shard = store.shard(shard_id)
-            row = rows.setdefault(
-                shard.kind, {"kind": shard.kind, "train": 0, "val": 0, "train_labeled": 0, "val_labeled": 0}
-            )
+    sides: tuple[Side, Side] = ("train", "val")
+    for shard in store.shards():
+        row = rows.setdefault(
+            shard.kind, {"kind": shard.kind, "train": 0, "val": 0, "train_labeled": 0, "val_labeled": 0}
+        )
+        obj = shard.objects()
+        labeled = set(obj["frame"][obj["thin"].astype(bool)].tolist())
+        for side in sides:
+            frames = split.shard_frames(shard, side)
             row[side] += len(frames)
-            obj = shard.objects()
-            labeled = set(obj["frame"][obj["thin"].astype(bool)].tolist())
             row[f"{side}_labeled"] += len(labeled.intersection(frames.tolist()))
+        if on_shard is not None:
+            on_shard(shard.id)
     out = []
     for kind in sorted(rows):
         row = rows[kind]
@@ -212,4 +235,23 @@ def split_table(store: Store, split: Split) -> list[dict[str, Any]]:
         row["val_ratio"] = round(row["val"] / total, 3) if total else 0.0
         row["off_target"] = round(row["val_ratio"] - split.val, 3)
         out.append(row)
+    return out
+
+
+def split_warnings(split: Split, table: list[dict[str, Any]]) -> list[str]:
+    """One line per source kind of `table` that has no frames on one side of `split`.
+
+    A kind with no validation frames is never validated on (its ``off`` in the table says
+    so only as a number); too few sequences of it for the fraction is the usual cause.
+    """
+    unit = "sequences" if split.by == "sequence" else "frames"
+    out = []
+    for row in table:
+        for side, other in (("val", "train"), ("train", "val")):
+            if row[side] == 0 and row[other] > 0:
+                what = "validation" if side == "val" else "training"
+                out.append(
+                    f"split {split.name!r}: source kind {row['kind']!r} has no {what} frames "
+                    f"(all {row[other]} are in {other}); add {unit} of that kind or choose a different --val"
+                )
     return out

@@ -29,7 +29,8 @@ from depthkit.episodes.datapoints import (
 )
 from depthkit.episodes.errors import EpisodeError
 from depthkit.store import format as fmt
-from depthkit.store.commit import apply_lease, delete_under, ensure_group, mark_ready, take_lease
+from depthkit.store.commit import apply_lease, delete_under, ensure_group, lease_path, mark_ready, take_lease
+from depthkit.store.heartbeat import start_heartbeat
 from depthkit.store.staging import publish, staging_dir
 from depthkit.store.store import Store, utc_now
 
@@ -142,7 +143,7 @@ def build_datapoints(
 def _write(store: Store, name: str, dp: Datapoints, attrs: dict[str, Any]) -> None:
     if not name or "/" in name or name.startswith("."):
         raise EpisodeError(f"{store.path}: invalid datapoint set name {name!r}")
-    meta = attrs | {
+    meta: dict[str, Any] = attrs | {
         "n": len(dp),
         "positive_ratio": dp.positive_ratio,
         "created": utc_now(),
@@ -173,14 +174,20 @@ def _write_remote(store: Store, name: str, dp: Datapoints, meta: dict[str, Any])
     """Build the set in its lease, mark it ready, then apply it over the old set (if any)."""
     zs = store.group.store
     ensure_group(zs, fmt.DATAPOINTS)
-    lease = take_lease(store, fmt.DATAPOINTS, name, "datapoints")
+    heartbeat = start_heartbeat(store, lease_path(fmt.DATAPOINTS, name), "datapoints")  # first: gc sees it live
     try:
-        _fill(zarr.open_group(zs, path=lease, mode="r+"), dp)
-        mark_ready(zs, lease, fmt.DATAPOINTS, name, meta, None)
-    except BaseException:
-        delete_under(zs, lease)
-        raise
-    apply_lease(store, lease)
+        lease = take_lease(store, fmt.DATAPOINTS, name, "datapoints")
+        try:
+            _fill(zarr.open_group(zs, path=lease, mode="r+"), dp)
+            heartbeat.verify(f"{store.path}: datapoint set {name!r}")
+            mark_ready(zs, lease, fmt.DATAPOINTS, name, meta, None)
+        except BaseException:
+            if not heartbeat.lost:  # a lease gc took is gc's to remove
+                delete_under(zs, lease)
+            raise
+        apply_lease(store, lease)
+    finally:
+        heartbeat.release()
 
 
 def _listed(group: zarr.Group) -> bool:

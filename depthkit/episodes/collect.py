@@ -88,8 +88,10 @@ class CollectConfig:
             raise EpisodeError(f"unknown preset {self.preset!r} (choose from {', '.join(PRESETS)})")
         if self.episodes < 1 or self.episodes_per_world < 1:
             raise EpisodeError(f"--episodes must be at least 1, got {self.episodes}")
-        if self.timeout_s <= 0:
-            raise EpisodeError(f"--timeout must be positive, got {self.timeout_s}")
+        if not 0 < self.timeout_s < np.inf:  # NaN fails too
+            raise EpisodeError(f"--timeout must be positive and finite, got {self.timeout_s}")
+        if not 0 <= self.heading_deg <= 180:
+            raise EpisodeError(f"--heading must be between 0 and 180 degrees, got {self.heading_deg}")
         if self.alternatives < 0:
             raise EpisodeError(f"--alternatives must be 0 or more, got {self.alternatives}")
 
@@ -266,6 +268,7 @@ def _collect_world(
 
             rng = np.random.default_rng(seed)
             rec = fly_episode(world, render_pose, cfg, rng, policy=policy(world, rng) if policy else None)
+            _require_finite(rec, f"{store.path}/{fmt.EPISODES}/{shard_id}: episode {e}", cfg)
             for k in range(len(rec)):
                 s = rec.states[k]
                 extra_step = (
@@ -310,6 +313,15 @@ def _collect_world(
         writer.commit()
     collisions = sum(end == "collision" for end in ends)
     return {"shard": shard_id, "episodes": n_here, "steps": sum(lengths), "collisions": collisions, "skipped": False}
+
+
+def _require_finite(rec: EpisodeRecord, where: str, cfg: CollectConfig) -> None:
+    """Refuse an episode whose flight left the numbers (an absurd --v-max): nothing is committed."""
+    for k, (partial, state) in enumerate(zip(rec.partial, rec.states, strict=True)):
+        if not (np.isfinite(partial).all() and np.isfinite(state.position).all() and np.isfinite(state.yaw)):
+            raise EpisodeError(
+                f"{where}: the state became NaN or inf at step {k} (--v-max {cfg.timing.v_max} m/s); nothing written"
+            )
 
 
 def collect_world(task: CollectWorld) -> dict[str, Any]:

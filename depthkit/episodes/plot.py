@@ -1,21 +1,33 @@
-"""Top-down pictures of episodes: obstacles, the trajectory, the collision point, camera frames."""
+"""Top-down pictures of episodes and flights: obstacles, the path, the collision point, camera frames.
+
+The world's cross-section is rasterised (`top_down`) and drawn with matplotlib on axes in
+metres (`draw_map`), the path over it (`draw_path`); `plot_episode` adds the camera frames
+with a depth colour bar, `save_flight_picture` the course's section borders.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
-from depthkit import viz
 from depthkit.episodes.errors import EpisodeError
+from depthkit.figures import FONT_SIZE, add_depth_colorbar, new_figure, save_figure, show_depth
 from depthkit.sim.world import World
 from depthkit.store import format as fmt
 from depthkit.store.store import Store
 
-__all__ = ["draw_track", "plot_episode", "top_down"]
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+__all__ = ["draw_map", "draw_path", "draw_track", "plot_episode", "save_flight_picture", "top_down"]
 
 PX_PER_M = 8
+MAP_COLOURS = {"obstacle": (70, 70, 80), "thin obstacle": (240, 120, 0)}  # `top_down`'s paint
+PATH_COLOUR = (30, 90, 220)
 
 
 def top_down(
@@ -46,10 +58,10 @@ def top_down(
     solid = (dist <= 0.5 / px_per_m).reshape(h, w)
     thin_ids = np.array([o.instance for o in world.objects if o.thin], dtype=np.int64)
     thin = solid & np.isin(inst.reshape(h, w), thin_ids)
-    img[solid] = (70, 70, 80)
+    img[solid] = MAP_COLOURS["obstacle"]
     # thin obstacles are thinner than a map pixel: draw them one pixel wide at least
     near_thin = (dist <= 0.75 / px_per_m).reshape(h, w) & np.isin(inst.reshape(h, w), thin_ids)
-    img[thin | near_thin] = (240, 120, 0)
+    img[thin | near_thin] = MAP_COLOURS["thin obstacle"]
     affine = np.array([[px_per_m, 0, -x0 * px_per_m], [0, -px_per_m, y1 * px_per_m]], dtype=np.float64)
     return img, affine
 
@@ -89,22 +101,92 @@ def plot_episode(
     lo = pos[:, :2].min(axis=0) - 6
     hi = pos[:, :2].max(axis=0) + 6
     px_per_m = int(np.clip(720 / float((hi - lo).max()), 4, 40))
-    img, affine = top_down(world, float(np.median(pos[:, 2])), px_per_m, bounds=((lo[0], lo[1]), (hi[0], hi[1])))
-    draw_track(img, affine, pos[:, :2], (30, 90, 220), pos[-1, :2] if collided[-1] else None)
-    img = viz.label_tile(
-        img, f"{sid} episode {episode}: {len(rows)} steps, {'collision' if collided[-1] else 'timeout'}"
-    )
     picks = rows[np.unique(np.linspace(0, len(rows) - 1, min(frames, len(rows))).round().astype(int))]
-    tiles = []
+    outcome = "collision" if collided[-1] else "timeout"
+    title = f"{sid} episode {episode}: {len(rows)} steps, {outcome}"
+    map_w = 900 - 190  # the legend's column takes the rest
+    map_h = int(np.clip(map_w * float(hi[1] - lo[1]) / float(hi[0] - lo[0]), 220, 640))
+    fig = new_figure(900, map_h + 110 + 200)
+    rows_grid = fig.add_gridspec(2, 1, height_ratios=[map_h + 80, 170])
+    map_grid = rows_grid[0].subgridspec(1, 2, width_ratios=[map_w, 900 - map_w])
+    ax, key = fig.add_subplot(map_grid[0, 0]), fig.add_subplot(map_grid[0, 1])
+    draw_map(ax, world, float(np.median(pos[:, 2])), px_per_m, ((lo[0], lo[1]), (hi[0], hi[1])))
+    draw_path(ax, pos[:, :2], pos[-1, :2] if collided[-1] else None)
+    ax.plot(*pos[picks - rows[0], :2].T, "o", mfc="white", mec="black", ms=7, label="camera frames below")
     for r in picks:
-        d = shard.depth_m(int(r), int(r) + 1)[0]
-        tiles.append(viz.label_tile(viz.colorize_depth(d, store.meta.max_depth_m), f"step {int(r - rows[0])}"))
-    strip = viz.grid(tiles, columns=min(len(tiles), 2))
-    width = max(img.shape[1], 720)
-    strip = cv2.resize(
-        strip, (width, max(1, round(strip.shape[0] * width / strip.shape[1]))), interpolation=cv2.INTER_AREA
+        k = int(r - rows[0])
+        at = (float(pos[k, 0]), float(pos[k, 1]))
+        ax.annotate(str(k), at, xytext=(5, 5), textcoords="offset points", fontsize=FONT_SIZE - 1)
+    ax.set_title(title, fontsize=FONT_SIZE + 2)
+    key.axis("off")  # the legend's own column: it never covers the map
+    key.legend(*ax.get_legend_handles_labels(), loc="upper left", fontsize=FONT_SIZE - 1, frameon=False)
+    frames_grid = rows_grid[1].subgridspec(1, len(picks))
+    axes = [fig.add_subplot(frames_grid[0, c]) for c in range(len(picks))]
+    image = None
+    for frame_ax, r in zip(axes, picks, strict=True):
+        image = show_depth(frame_ax, shard.depth_m(int(r), int(r) + 1)[0], store.meta.max_depth_m)
+        frame_ax.set_title(f"camera at step {int(r - rows[0])}", fontsize=FONT_SIZE)
+    assert image is not None
+    add_depth_colorbar(fig, image, axes)
+    description = (
+        f"top-down map of {store.path} episodes/{sid} episode {episode} (metres) and {len(picks)} camera frames"
     )
-    if img.shape[1] < width:
-        pad = np.full((img.shape[0], width - img.shape[1], 3), 255, np.uint8)
-        img = np.concatenate([img, pad], axis=1)
-    return viz.save_png(out, np.concatenate([img, strip], axis=0))
+    return save_figure(out, fig, title=title, description=description)
+
+
+def draw_map(
+    ax: Axes,
+    world: World,
+    height_m: float,
+    px_per_m: int,
+    bounds: tuple[tuple[float, float], tuple[float, float]],
+) -> None:
+    """The world's cross-section at `height_m` on `ax`, axes in metres (x right, y up), equal scale."""
+    img, _ = top_down(world, height_m, px_per_m, bounds=bounds)
+    (x0, _y0), (_x1, y1) = bounds
+    h, w = img.shape[:2]
+    ax.imshow(img, extent=(x0, x0 + w / px_per_m, y1 - h / px_per_m, y1), origin="upper", interpolation="nearest")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]", fontsize=FONT_SIZE)
+    ax.set_ylabel("y [m]", fontsize=FONT_SIZE)
+    ax.tick_params(labelsize=FONT_SIZE - 1)
+    for name, rgb in MAP_COLOURS.items():  # empty shapes: legend entries only
+        ax.fill([], [], color=np.asarray(rgb) / 255, label=f"{name} at {height_m:.1f} m")
+
+
+def draw_path(ax: Axes, xy: np.ndarray, crash: Sequence[float] | np.ndarray | None) -> None:
+    """The flown path from its start, and the collision point if there was one."""
+    ax.plot(xy[:, 0], xy[:, 1], color=np.asarray(PATH_COLOUR) / 255, linewidth=2, label="path")
+    ax.plot(xy[0, 0], xy[0, 1], "o", color="#00a000", ms=8, label="start", zorder=4)
+    if crash is not None:
+        ax.plot(crash[0], crash[1], "X", color="#dc0000", ms=12, mec="white", label="collision", zorder=5)
+
+
+def save_flight_picture(
+    out: str | Path,
+    world: World,
+    trajectory: np.ndarray,
+    collision_point: Sequence[float] | None,
+    *,
+    title: str,
+    height_m: float,
+    section_length_m: float,
+) -> Path:
+    """A closed-loop flight from above: the course (axes in metres, section borders dashed), the path, the crash."""
+    lo_y, hi_y = min(-10.0, float(trajectory[:, 1].min()) - 5), max(10.0, float(trajectory[:, 1].max()) + 5)
+    x1 = float(world.bounds[1][0])
+    px_per_m = 6
+    width = 1500
+    map_w = width - 90  # a long course: the legend goes under the map, which takes the full width
+    height = int(np.clip(map_w * (hi_y - lo_y) / x1, 120, 700)) + 150
+    fig = new_figure(width, height)
+    ax = fig.subplots()
+    draw_map(ax, world, height_m, px_per_m, ((0.0, lo_y), (x1, hi_y)))
+    draw_path(ax, trajectory[:, :2], None if collision_point is None else collision_point[:2])
+    borders = np.arange(section_length_m, x1 - 1e-6, section_length_m)
+    for k, x in enumerate(borders):
+        ax.axvline(x, color="#888888", linestyle="--", linewidth=1, label="section border" if k == 0 else None)
+    ax.set_title(title, fontsize=FONT_SIZE + 2)
+    fig.legend(loc="outside lower center", ncols=7, fontsize=FONT_SIZE - 1, frameon=False)
+    description = f"top-down map of the course (metres), sections of {section_length_m:g} m, flown path"
+    return save_figure(out, fig, title=title, description=description)

@@ -2,8 +2,10 @@
 
 For each method (the FFT baseline and each checkpoint), each source group (``simulated``:
 shards of kind ``sim``; ``real``: every other kind) and each region (``entire image``: valid
-pixels; ``semantic pixels``: valid pixels of thin-obstacle instances, whatever their size),
-with depth normalised to [0, 1]:
+pixels; ``semantic pixels``: valid pixels of thin-obstacle instances, whatever their size, at
+the model's size: an output pixel is one where a valid thin pixel of the store's frame falls
+in its footprint, so a rod pixel the sensor dropped never makes one), with depth normalised
+to [0, 1]:
 
 * ``mse``: squared error averaged over all pixels of the region in the group;
 * ``sse_per_image``: squared error summed over the region of one image, averaged over all
@@ -16,6 +18,7 @@ input size; frames are resized to it as in training (`depthkit.models.input`).
 from __future__ import annotations
 
 import csv
+import textwrap
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -29,13 +32,13 @@ from depthkit.data.dataset import StoreDataset
 from depthkit.data.loader import make_loader
 from depthkit.data.splits import Side
 from depthkit.errors import InputError
+from depthkit.figures import FONT_SIZE, add_depth_colorbar, new_figure, save_figure, show_depth
 from depthkit.label.weights import WeightConfig
 from depthkit.models.fft import fft_baseline
 from depthkit.models.input import batch_to_input
 from depthkit.models.load import load_model
 from depthkit.models.sevae import SeVAE, SeVAEModelConfig, parse_size
 from depthkit.store import open_store
-from depthkit.viz import colorize_depth, grid, label_tile, outline, save_png
 
 __all__ = ["GROUPS", "REGIONS", "ReconResult", "ReconRow", "evaluate_recon", "group_of"]
 
@@ -118,12 +121,14 @@ def evaluate_recon(
     size: str | None = None,
     batch: int = 16,
     figure_rows: int = 3,
+    caption: str = "",
     say: Callable[[str], None] | None = None,
     on_batch: Callable[[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, torch.Tensor], list[str]], None]
     | None = None,
     storage_options: dict[str, Any] | None = None,
 ) -> ReconResult:
-    """Table I for `checkpoints` (and the FFT) on one side of a split; files under `out`.
+    """Table I for `checkpoints` (and the FFT) on one side of a split; files under `out`
+    (``recon.png``: `figure_rows` frames, `caption` under them).
 
     `on_batch(x, valid, thin, reconstructions, groups)` sees every batch as evaluated
     (e.g. `depthkit.view.recon.ReconRecorder`)."""
@@ -158,7 +163,7 @@ def evaluate_recon(
     with torch.no_grad():
         for b in loader:
             x, valid, weight = batch_to_input(b, hw, torch.device("cpu"))
-            thin = (weight > 1) & valid
+            thin = (weight > 1) & valid  # weights come from valid pixels only (`resize_input`)
             recons = {}
             if fft:
                 recons[FFT] = fft_baseline(x[:, 0]).unsqueeze(1)
@@ -234,14 +239,16 @@ def evaluate_recon(
         files += [outdir / "recon.csv", outdir / "recon.md"]
         figure_items = _figure_items(picks, figure_rows)
         if figure_items:
-            files.append(save_png(outdir / "recon.png", _figure(figure_items, methods)))
+            files.append(_save_figure(outdir / "recon.png", figure_items, methods, meta.max_depth_m, hw, caption))
     return ReconResult(rows=rows, methods=methods, markdown=md, files=files)
 
 
-def _figure_items(picks: dict[tuple[str, bool], list[dict[str, np.ndarray]]], n: int) -> list[dict[str, np.ndarray]]:
-    """Up to `n` frames, real ones first as in the paper's figure, frames with thin obstacles preferred."""
-    per_group = {g: picks[(g, True)] + picks[(g, False)] for g in ("real", "simulated")}
-    out: list[dict[str, np.ndarray]] = []
+def _figure_items(
+    picks: dict[tuple[str, bool], list[dict[str, np.ndarray]]], n: int
+) -> list[tuple[str, dict[str, np.ndarray]]]:
+    """Up to `n` (group, frame), real ones first as in the paper's figure, frames with thin obstacles preferred."""
+    per_group = {g: [(g, e) for e in picks[(g, True)] + picks[(g, False)]] for g in ("real", "simulated")}
+    out: list[tuple[str, dict[str, np.ndarray]]] = []
     if per_group["real"]:
         out.append(per_group["real"][0])
     out += per_group["simulated"][: n - len(out)]
@@ -249,14 +256,38 @@ def _figure_items(picks: dict[tuple[str, bool], list[dict[str, np.ndarray]]], n:
     return out[:n]
 
 
-def _figure(items: list[dict[str, np.ndarray]], methods: list[str]) -> np.ndarray:
-    """One row per frame: input (thin obstacles outlined), then each method's reconstruction."""
-    tiles = []
-    for e in items:
-        tin = colorize_depth(e["x"], 1.0, e["valid"])
-        outline(tin, e["thin"], (255, 255, 255))
-        tiles.append(label_tile(tin, "input"))
-        for m in methods:
-            t = colorize_depth(np.clip(e[m], 0.0, 1.0), 1.0, np.ones_like(e["valid"]))
-            tiles.append(label_tile(t, m))
-    return grid(tiles, columns=len(methods) + 1)
+def _save_figure(
+    path: Path,
+    items: list[tuple[str, dict[str, np.ndarray]]],
+    methods: list[str],
+    max_depth_m: float,
+    hw: tuple[int, int],
+    caption: str,
+) -> Path:
+    """One row per frame: input (thin obstacles outlined in white), then each method's
+    reconstruction, in metres on one colour bar; `caption` under the rows."""
+    cols = len(methods) + 1
+    panel_w = 250
+    panel_h = round(panel_w * hw[0] / hw[1]) + 24
+    width = cols * panel_w + 150
+    lines = textwrap.wrap(caption, width=max(40, width // 8))
+    fig = new_figure(width, len(items) * panel_h + 70 + 20 * len(lines))
+    axes = fig.subplots(len(items), cols, squeeze=False)
+    image = None
+    for r, (group, e) in enumerate(items):
+        image = show_depth(axes[r, 0], e["x"] * max_depth_m, max_depth_m, e["valid"])
+        if e["thin"].any():
+            axes[r, 0].contour(e["thin"].astype(np.float32), levels=[0.5], colors="white", linewidths=0.8)
+        axes[r, 0].set_ylabel(group, fontsize=FONT_SIZE)
+        for c, m in enumerate(methods, start=1):
+            show_depth(axes[r, c], np.clip(e[m], 0.0, 1.0) * max_depth_m, max_depth_m, np.ones_like(e["valid"]))
+    for c, name in enumerate(["input (thin obstacles outlined)", *methods]):
+        axes[0, c].set_title(name, fontsize=FONT_SIZE)
+    assert image is not None
+    add_depth_colorbar(fig, image, axes, label="depth [m] (black: no depth)")
+    title = "Reconstructions from the latent mean: input, then each method"
+    fig.suptitle(title, fontsize=FONT_SIZE + 2)
+    if caption:
+        fig.supxlabel("\n".join(lines), fontsize=FONT_SIZE, color="#8a3b00")
+    description = f"{len(items)} frames; columns: input, {', '.join(methods)}; depth in metres"
+    return save_figure(path, fig, title=title, description=description + (f". {caption}" if caption else ""))

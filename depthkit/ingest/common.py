@@ -1,5 +1,5 @@
-"""What every real-depth ingester shares: the far-depth rule (ids and hashes:
-`depthkit.store.ids`; the store a task writes into: `depthkit.store.writable_store`)."""
+"""What every real-depth ingester shares: which readings are valid and the far-depth rule
+(ids and hashes: `depthkit.store.ids`; the store a task writes into: `depthkit.store.writable_store`)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,35 @@ import numpy as np
 
 from depthkit.errors import InputError
 
-__all__ = ["FAR_MODES", "Far", "apply_far", "check_far"]
+__all__ = ["FAR_MODES", "Far", "apply_far", "check_far", "only_readings", "valid_depth"]
 
 Far = Literal["clip", "invalid"]
 FAR_MODES: tuple[Far, ...] = ("clip", "invalid")
+
+
+def valid_depth(depth: np.ndarray) -> np.ndarray:
+    """Where a raw depth image holds a reading: above 0 and below the largest value of its type.
+
+    Sensors write 0 where they see nothing and saturate at the type's largest value (65535 for
+    16UC1) where they see nothing either; neither is a distance. Floats: NaN, inf, <= 0 and
+    the largest finite float are no reading.
+    """
+    if np.issubdtype(depth.dtype, np.integer):
+        return (depth > 0) & (depth < np.iinfo(depth.dtype).max)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(depth) & (depth > 0) & (depth < np.finfo(depth.dtype).max)
+
+
+def only_readings(depth: np.ndarray) -> np.ndarray:
+    """`depth` with every pixel `valid_depth` rejects set to 0 (invalid everywhere downstream).
+
+    Returns `depth` itself (no copy) where every pixel is a reading or 0 already.
+    """
+    if np.issubdtype(depth.dtype, np.integer):
+        saturated = depth == np.iinfo(depth.dtype).max
+        return np.where(saturated, depth.dtype.type(0), depth) if saturated.any() else depth
+    ok = valid_depth(depth)
+    return depth if ok.all() else np.where(ok, depth, depth.dtype.type(0))
 
 
 def check_far(far: str) -> Far:

@@ -23,14 +23,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 from scipy import ndimage
 
+from depthkit.label.candidates import DEFAULT_MAX_WIDTH_M, thin_candidates
 from depthkit.label.errors import LabelError
 from depthkit.label.rewrite import rewrite_labels
 from depthkit.label.weights import PROPOSED_LABEL, is_proposal
-from depthkit.label.width import in_range, measure_width_m
+from depthkit.label.width import measure_width_m
 from depthkit.store.store import Shard, Store, open_store
 
 __all__ = [
@@ -47,7 +47,6 @@ __all__ = [
     "thin_candidates",
 ]
 
-DEFAULT_MAX_WIDTH_M = 0.05
 TRUE_WIDTH_KINDS = ("sim",)  # sources whose objects/width_m is the true cross-section
 REAL_KINDS = ("realsense", "ros")  # sources with unlabeled frames worth proposing on
 
@@ -162,94 +161,6 @@ def label_auto(
     return report
 
 
-def _far_side_of_jumps(depth: np.ndarray, ok: np.ndarray, jump_rel: float, jump_abs: float) -> np.ndarray:
-    """Pixels on the far side of a depth discontinuity with a 4-neighbour."""
-    edge = np.zeros(depth.shape, dtype=bool)
-    for axis in (0, 1):
-        first, second = np.arange(depth.shape[axis] - 1), np.arange(1, depth.shape[axis])
-        a, b = depth.take(first, axis=axis), depth.take(second, axis=axis)
-        both = ok.take(first, axis=axis) & ok.take(second, axis=axis)
-        limit = jump_abs + jump_rel * np.minimum(a, b)
-        b_far = both & (b - a > limit)
-        a_far = both & (a - b > limit)
-        if axis == 0:
-            edge[1:] |= b_far
-            edge[:-1] |= a_far
-        else:
-            edge[:, 1:] |= b_far
-            edge[:, :-1] |= a_far
-    return edge
-
-
-def _narrow_parts(region: np.ndarray, depth: np.ndarray, fx: float, max_width_m: float) -> np.ndarray:
-    """Pixels of `region` in a part narrower than `max_width_m` at their own depth.
-
-    A morphological opening with a disc as wide as the threshold (in pixels at a pixel's
-    depth) removes exactly the parts too narrow to hold the disc; one opening per disc size.
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        size = np.where(region, np.ceil(max_width_m * fx / np.where(region, depth, 1.0)), 0)
-    size = np.clip(size, 0, _MAX_DISC).astype(np.int32)
-    narrow = np.zeros(region.shape, dtype=bool)
-    mask = region.astype(np.uint8)
-    for k in np.unique(size[size > 1]):
-        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(k), int(k)))
-        opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disc).astype(bool)
-        narrow |= (size == k) & ~opened
-    return narrow & region
-
-
-_MAX_DISC = 63  # pixels; wider thresholds (objects nearer than ~20 cm) are clipped
-
-
-def thin_candidates(
-    depth_m: np.ndarray,
-    fx: float,
-    *,
-    max_width_m: float = DEFAULT_MAX_WIDTH_M,
-    min_pixels: int = 40,
-    max_depth_m: float | None = None,
-    jump_rel: float = 0.08,
-    jump_abs: float = 0.05,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Thin-structure candidates of one depth image: (labels (H, W) uint16 1..n, widths_m (n,)).
-
-    Depth-continuous regions are the pixels with depth within range that are not on the far
-    side of a depth jump larger than ``jump_abs + jump_rel * depth``. Their parts narrower
-    than `max_width_m` (a rod standing on a floor is a narrow part of the floor's region)
-    are grouped into 8-connected components; a component is a candidate when it has at
-    least `min_pixels` pixels and its measured cross-section is below `max_width_m`.
-    """
-    ok = in_range(depth_m, max_depth_m)
-    region = ok & ~_far_side_of_jumps(depth_m, ok, jump_rel, jump_abs)
-    narrow = _narrow_parts(region, depth_m, fx, max_width_m)
-    labels = np.zeros(depth_m.shape, np.uint16)
-    none = (labels, np.zeros(0, np.float32))
-    n, comp, stats, _ = cv2.connectedComponentsWithStats(narrow.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
-    if n <= 1:
-        return none
-    index = np.arange(1, n)
-    big = index[stats[1:, cv2.CC_STAT_AREA] >= min_pixels]
-    if not big.size:
-        return none
-    # cross-sections of all big components from one distance transform of the 2x upsampled mask
-    h, w = depth_m.shape
-    up = cv2.resize(narrow.astype(np.uint8), (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST)
-    up = cv2.copyMakeBorder(up, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    dist = cv2.distanceTransform(up, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    comp_up = cv2.resize(comp, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST)
-    width_px = np.asarray(ndimage.maximum(dist, comp_up, big), np.float64)
-    med = np.asarray(ndimage.median(depth_m, comp, big), np.float64)
-    width_m = width_px * med / float(fx)
-    keep = width_m < max_width_m
-    chosen = big[keep]
-    if not chosen.size:
-        return none
-    lut = np.zeros(n, np.uint16)
-    lut[chosen] = np.arange(1, chosen.size + 1, dtype=np.uint16)
-    return lut[comp], width_m[keep].astype(np.float32)
-
-
 def propose(
     store: Store,
     max_width_m: float = DEFAULT_MAX_WIDTH_M,
@@ -271,10 +182,9 @@ def propose(
     report = LabelReport()
     for sid in _shard_ids(store, shard_id):
         counts = propose_shard(store, sid, max_width_m, min_pixels)
-        if counts is None:
-            continue
-        report.shards[sid] = counts
-        if on_shard is not None:
+        if counts is not None:
+            report.shards[sid] = counts
+        if on_shard is not None:  # every shard, searched or not: a progress bar counts them all
             on_shard(sid)
     return report
 

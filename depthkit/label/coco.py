@@ -17,8 +17,9 @@ and each shard's labels are then replaced atomically (`rewrite_labels`).
 from __future__ import annotations
 
 import json
+import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +27,18 @@ import numpy as np
 import pycocotools.mask as mask_utils
 
 from depthkit import viz
-from depthkit.label.coco_read import Rle, frame_file_name, parse_frame_file_name, read_coco
+from depthkit.label.coco_read import (
+    DEFAULT_MAX_JSON_BYTES,
+    Rle,
+    frame_file_name,
+    parse_frame_file_name,
+    read_coco,
+)
 from depthkit.label.errors import LabelError
 from depthkit.label.rewrite import rewrite_labels
 from depthkit.label.weights import PROPOSED_LABEL
 from depthkit.label.width import measure_width_m
+from depthkit.outputs import output_target, write_file
 from depthkit.store import format as fmt
 from depthkit.store.store import Store
 
@@ -48,11 +56,16 @@ def export_coco(
     out_dir: str | Path,
     shard_id: str | None = None,
     *,
+    frames: Mapping[str, Collection[int]] | None = None,
     on_frame: Callable[[], None] | None = None,
 ) -> Path:
-    """Write frames and a COCO instances file for labeling; returns the JSON's path."""
+    """Write frames and a COCO instances file for labeling; returns the JSON's path.
+
+    `frames` (shard id -> frame indices) exports only those frames, as `label suggest` does."""
     out = Path(out_dir)
     ids = store.shard_ids() if shard_id is None else [store.shard(shard_id).id]
+    if frames is not None:
+        ids = [sid for sid in ids if frames.get(sid)]
     if not ids:
         raise LabelError(f"{store.path}: no shards to export")
     shards = [store.shard(sid) for sid in ids]
@@ -69,11 +82,17 @@ def export_coco(
         obj = shard.objects()
         frame_of = obj["frame"].astype(np.int64)
         color = shard.has("color")
+        wanted = None if frames is None else {int(f) for f in frames[shard.id]}
         for block in range(shard.n_blocks):
+            lo = block * fmt.FRAMES_PER_SHARD
+            if wanted is not None and not any(lo <= f < lo + fmt.FRAMES_PER_SHARD for f in wanted):
+                continue
             names = ["depth", "valid", "instances"] + (["color"] if color else [])
             data = shard.read_block(names, block)
             for j in range(len(data["depth"])):
-                f = block * fmt.FRAMES_PER_SHARD + j
+                f = lo + j
+                if wanted is not None and f not in wanted:
+                    continue
                 if color:
                     rgb = data["color"][j]
                 else:
@@ -100,7 +119,7 @@ def export_coco(
                             "area": int(m.sum()),
                             "bbox": [float(v) for v in mask_utils.toBbox(rle)],
                             "iscrowd": 0,
-                            "attributes": {"thin": thin, "width_m": float(obj["width_m"][r])},
+                            "attributes": _attributes(thin, float(obj["width_m"][r])),
                         }
                     )
                 if on_frame is not None:
@@ -113,9 +132,16 @@ def export_coco(
         "categories": categories,
     }
     path = out / ANNOTATIONS_FILE
+    output_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc))
+    write_file(path, json.dumps(doc, allow_nan=False).encode())
     return path
+
+
+def _attributes(thin: bool, width_m: float) -> dict[str, Any]:
+    """An instance's COCO attributes; a width that could not be measured (NaN) is left out,
+    as JSON has no NaN and importers refuse it."""
+    return {"thin": thin, "width_m": width_m} if math.isfinite(width_m) else {"thin": thin}
 
 
 # -- import --------------------------------------------------------------------------------
@@ -127,12 +153,14 @@ def _to_mask(rle: Rle) -> np.ndarray:
         return np.asarray(mask_utils.decode(rle), dtype=bool)
 
 
-def import_coco(store: Store, json_path: str | Path) -> dict[str, int]:
-    """Replace the labels of the frames named in a COCO file; returns instances per shard."""
+def import_coco(store: Store, json_path: str | Path, *, max_bytes: int = DEFAULT_MAX_JSON_BYTES) -> dict[str, int]:
+    """Replace the labels of the frames named in a COCO file; returns instances per shard.
+
+    A file larger than `max_bytes` is refused unread."""
     store.require_writable()
     known = store.shard_ids()
     n_frames = {sid: store.shard(sid).n_frames for sid in known}
-    masks = read_coco(json_path, (store.meta.height, store.meta.width), n_frames, store.path)
+    masks = read_coco(json_path, (store.meta.height, store.meta.width), n_frames, store.path, max_bytes=max_bytes)
     by_shard: dict[str, dict[int, list[tuple[Rle, str, bool]]]] = {}
     for fr, items in masks.items():
         by_shard.setdefault(fr.shard, {})[fr.frame] = items

@@ -12,8 +12,11 @@ one `LabelError` naming the file and the field; only then are masks built.
 from __future__ import annotations
 
 import json
+import math
+import os
 import re
 import reprlib
+import stat
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -30,8 +33,11 @@ from depthkit.store.schema import load_schema
 __all__ = [
     "COCO_SCHEMA",
     "COORD_TOLERANCE_PX",
+    "DEFAULT_MAX_JSON_BYTES",
+    "MAX_JSON_DEPTH",
     "CocoFrame",
     "Rle",
+    "check_nesting",
     "frame_file_name",
     "parse_frame_file_name",
     "read_coco",
@@ -47,6 +53,12 @@ _SHORT = reprlib.Repr()
 _SHORT.maxstring, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxother = 40, 4, 3, 40
 _SHORT.maxlevel, _SHORT.maxlong = 2, 40
 _MAX_SHOWN = 120  # characters of a bad value in an error line
+# CVAT's and Label Studio's COCO files of 100k frames with polygons are a few hundred MB.
+DEFAULT_MAX_JSON_BYTES = 512_000_000
+MAX_JSON_DEPTH = 8  # COCO needs 5; a few to spare for tools' extra fields
+_BYTES_PER_CONTAINER = 16  # COCO has about one list or object per 30 bytes or fewer
+_CONTAINER_BASE = 4096  # a small file may be mostly brackets ('{"images": [], ...}')
+_SCAN_BLOCK = 1 << 18  # bytes scanned at once: a few MB of work arrays
 
 Rle = dict[str, Any]  # pycocotools' compressed RLE: {"size": [h, w], "counts": bytes}
 
@@ -67,19 +79,156 @@ def parse_frame_file_name(name: str) -> tuple[str, int] | None:
     return (m["shard"], int(m["frame"])) if m else None
 
 
-def _load_json(path: Path) -> Any:
+def _read_capped(path: Path, max_bytes: int) -> bytes:
+    """The file's bytes; refused before reading if it is no regular file or over `max_bytes`.
+
+    Opened without blocking and checked on the open descriptor, so a fifo or a device
+    (``/dev/zero`` never ends) is refused instead of read, and a file that grows after the
+    check is still read no further than the cap.
+    """
     try:
-        text = path.read_text(encoding="utf-8")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except FileNotFoundError:
         raise LabelError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LabelError(f"{path}: not a readable COCO JSON file ({exc})") from None
+    except OSError as exc:
+        raise LabelError(f"{path}: not a readable COCO JSON file ({exc.strerror or exc})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise LabelError(f"{path}: not a regular file (a folder, device or pipe); give the COCO JSON file")
+    with os.fdopen(fd, "rb") as fh:
+        if st.st_size > max_bytes:
+            raise LabelError(f"{path}: is {_mb(st.st_size)}, more than the {_mb(max_bytes)} allowed (--max-json-mb)")
+        try:
+            data = fh.read(st.st_size + 1)  # one more: a file that grew is noticed, not read on
+        except OSError as exc:
+            raise LabelError(f"{path}: not a readable COCO JSON file ({exc.strerror or exc})") from None
+    if len(data) > st.st_size:
+        raise LabelError(f"{path}: grew while being read; import it once the labeling tool has written it")
+    return data
+
+
+def _mb(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 100_000 else f"{n} bytes"
+
+
+def check_nesting(data: bytes, path: Path, *, max_depth: int = MAX_JSON_DEPTH) -> None:
+    """Refuse JSON nested deeper than `max_depth` or denser in lists and objects than COCO is.
+
+    Parsed JSON takes 50-200 bytes per list or object, so ``[[[[0]]]]`` repeated turns
+    200 MB into more than 8 GB. COCO needs depth 5 (top object, annotations, annotation,
+    segmentation, polygon) and at most about one container per 30 bytes (an annotation is
+    a few of them in a hundred bytes or more). Counted on the bytes, strings skipped, in
+    blocks, before anything is parsed.
+    """
+    arr = np.frombuffer(data, np.uint8)
+    in_string, backslashes, depth, containers = 0, 0, 0, 0
+    allowed = _CONTAINER_BASE + len(data) // _BYTES_PER_CONTAINER
+    for lo in range(0, len(arr), _SCAN_BLOCK):
+        b = arr[lo : lo + _SCAN_BLOCK]
+        n = len(b)
+        quotes, backslashes = _real_quotes(b, backslashes)
+        inside = (np.cumsum(quotes, dtype=np.int32) + in_string) & 1 == 1
+        outside = ~inside & ~quotes
+        opens = outside & ((b == 91) | (b == 123))
+        closes = outside & ((b == 93) | (b == 125))
+        level = np.cumsum(opens.view(np.int8) - closes.view(np.int8), dtype=np.int32) + depth
+        if int(level.max()) > max_depth:
+            at = lo + int(np.argmax(level > max_depth))
+            raise LabelError(
+                f"{path}: not a readable COCO JSON file (lists and objects nested deeper than {max_depth}, "
+                f"at byte {at})"
+            )
+        containers += int(np.count_nonzero(opens))
+        if containers > allowed:
+            raise LabelError(
+                f"{path}: not a readable COCO JSON file ({containers} lists and objects in the first "
+                f"{lo + n} bytes, more than one per {_BYTES_PER_CONTAINER} bytes as labeling tools write)"
+            )
+        depth = int(level[-1])
+        in_string = (in_string + int(np.count_nonzero(quotes))) & 1
+
+
+def _real_quotes(b: np.ndarray, backslashes: int) -> tuple[np.ndarray, int]:
+    """Where `b` has quotes that are not escaped (after an odd run of backslashes, which may
+    begin `backslashes` bytes before the block), and the run of backslashes `b` ends with."""
+    quotes = b == 34
+    is_bs = b == 92
+    if not is_bs.any():  # the common case: no escapes in this block
+        if backslashes % 2 and quotes[0]:
+            quotes[0] = False
+        return quotes, 0
+    idx = np.arange(len(b), dtype=np.int64)
+    last_other = np.maximum.accumulate(np.where(is_bs, -1, idx))
+    run_before = np.empty(len(b), np.int64)
+    run_before[0] = backslashes
+    prev = last_other[:-1]
+    run_before[1:] = np.where(prev < 0, idx[1:] + backslashes, idx[1:] - 1 - prev)
+    quotes &= run_before % 2 == 0
+    ends = backslashes + len(b) if last_other[-1] < 0 else len(b) - 1 - int(last_other[-1])
+    return quotes, ends
+
+
+class _Constants:
+    """`json.loads` hook that keeps NaN / Infinity as floats but notes that the file had one."""
+
+    def __init__(self) -> None:
+        self.seen: str | None = None
+
+    def __call__(self, literal: str) -> float:
+        self.seen = self.seen or literal
+        return float(literal)
+
+
+def _first_non_finite(node: Any, where: list[Any]) -> list[Any] | None:
+    """The path to the first NaN or infinite number in `node`, or None."""
+    if isinstance(node, float):
+        return where if not math.isfinite(node) else None
+    if isinstance(node, dict):
+        items: Any = node.items()
+    elif isinstance(node, list):
+        items = enumerate(node)
+    else:
+        return None
+    for k, v in items:
+        found = _first_non_finite(v, [*where, k])
+        if found is not None:
+            return found
+    return None
+
+
+def _refuse_non_finite(doc: Any, path: Path) -> None:
+    """One line naming where a NaN or infinity is (the annotation by id where it is in one)."""
+    where = _first_non_finite(doc, []) or []
+    value = doc
+    for k in where:
+        value = value[k]
+    shown = json.dumps(value)
+    anns = doc.get("annotations") if isinstance(doc, dict) else None
+    if len(where) >= 3 and where[0] == "annotations" and isinstance(anns, list) and isinstance(anns[where[1]], dict):
+        ann_id = anns[where[1]].get("id", f"#{where[1]}")
+        field = _field(where[2:])
+        raise LabelError(f"{path}: annotation {ann_id}: {field} is {shown} (not finite: JSON has no NaN or Infinity)")
+    raise LabelError(f"{path}: {_field(where)} is {shown} (not finite: JSON has no NaN or Infinity)")
+
+
+def _load_json(path: Path, max_bytes: int = DEFAULT_MAX_JSON_BYTES) -> Any:
+    data = _read_capped(path, max_bytes)
+    check_nesting(data, path)
     try:
-        return json.loads(text)
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise LabelError(f"{path}: not a readable COCO JSON file ({exc})") from None
+    constants = _Constants()
+    try:
+        doc = json.loads(text, parse_constant=constants)
     except RecursionError:
         raise LabelError(f"{path}: not a readable COCO JSON file (nested too deeply)") from None
     except ValueError as exc:  # JSONDecodeError, integers of more than 4300 digits
         raise LabelError(f"{path}: not a readable COCO JSON file ({exc})") from None
+    if constants.seen is not None:
+        _refuse_non_finite(doc, path)
+    return doc
 
 
 def _skeleton(doc: Any) -> Any:
@@ -136,6 +285,9 @@ def _check_schema(doc: Any, path: Path) -> None:
     if error is None:
         return
     where = _field(error.absolute_path)
+    at = list(error.absolute_path)
+    if len(at) > 2 and at[0] == "annotations" and at[2] == "attributes":  # named by the annotation's id
+        where = f"annotation {doc['annotations'][at[1]].get('id')}: {_field(at[2:])}"
     got = _SHORT.repr(error.instance)
     got = got if len(got) <= _MAX_SHOWN else got[: _MAX_SHOWN - 3] + "..."
     if error.validator == "type":
@@ -228,13 +380,20 @@ def _unique_ids(items: list[dict[str, Any]], what: str, path: Path) -> None:
 
 
 def read_coco(
-    json_path: str | Path, shape: tuple[int, int], n_frames: dict[str, int], store_name: str
+    json_path: str | Path,
+    shape: tuple[int, int],
+    n_frames: dict[str, int],
+    store_name: str,
+    *,
+    max_bytes: int = DEFAULT_MAX_JSON_BYTES,
 ) -> dict[CocoFrame, list[tuple[Rle, str, bool]]]:
     """The file's masks per frame (label, thin) for a store of frames `shape` holding the
-    shards `n_frames` (id -> frames); `LabelError` on the first field that is wrong."""
+    shards `n_frames` (id -> frames); `LabelError` on the first field that is wrong.
+
+    A file over `max_bytes`, or no regular file, is refused before it is read."""
     path = Path(json_path)
     h, w = shape
-    doc = _load_json(path)
+    doc = _load_json(path, max_bytes)
     if not isinstance(doc, dict) or not all(isinstance(doc.get(k), list) for k in ("images", "annotations")):
         raise LabelError(f"{path}: not a COCO instances file (needs 'images' and 'annotations' lists)")
     _check_schema(doc, path)

@@ -5,9 +5,11 @@ k weighs ν = max(W_const / p_k, ν_min); every other pixel (background, non-thi
 thin instances of at most p_min pixels) weighs 1. Defaults are the paper's values:
 W_const = 6000, ν_min = 15, p_min = 40, with pixel counts at store resolution.
 
-depthkit follows the paper: counts are taken per image and per instance. The authors' public
-training code instead pools pixel counts over the whole batch and keys them on semantic label
-ids, so its weights depend on batch composition; depthkit's do not.
+depthkit follows the paper by default: counts are taken per image and per instance. The
+authors' public training code instead pools pixel counts over the whole batch and keys them on
+semantic label ids, so its weights depend on batch composition; `pool_batch_weights` does
+that (every thin pixel of a batch in one count, so about ν_min everywhere), for
+``train sevae --weights batch``.
 
 `thin_weights` is the one implementation, used by loaders, exports and previews alike. It is
 vectorised within each image with no Python loop over instances: pixels are grouped into
@@ -20,13 +22,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numpy as np
 
 from depthkit.label.errors import LabelError
 
 if TYPE_CHECKING:
+    import torch
+
     from depthkit.store.store import Shard
 
 __all__ = [
@@ -34,6 +38,7 @@ __all__ = [
     "FrameWeigher",
     "WeightConfig",
     "is_proposal",
+    "pool_batch_weights",
     "shard_weights",
     "thin_id_lists",
     "thin_instance_ids",
@@ -50,6 +55,7 @@ def is_proposal(labels: np.ndarray) -> np.ndarray:
 
 
 ThinSpec = np.ndarray | Sequence[Iterable[int]] | Iterable[int]
+Weights = TypeVar("Weights", np.ndarray, "torch.Tensor")
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,8 @@ class WeightConfig:
     p_min: int = 40
 
     def __post_init__(self) -> None:
-        if self.w_const <= 0 or self.nu_min <= 0 or self.p_min < 0:
+        # `not x > 0`, not `x <= 0`: NaN fails it too
+        if not (0 < self.w_const < np.inf and 0 < self.nu_min < np.inf) or self.p_min < 0:
             raise LabelError(
                 f"weight parameters must be positive (w_const={self.w_const}, nu_min={self.nu_min}, p_min={self.p_min})"
             )
@@ -86,7 +93,7 @@ def thin_id_lists(thin: ThinSpec, n_frames: int, n_ids: int, *, batched: bool) -
             raise LabelError(f"thin lookup must be 1-D or 2-D, got shape {thin.shape}")
     else:
         single = np.asarray(thin).ravel() if isinstance(thin, np.ndarray) else thin
-        per_frame = list(thin) if batched else [single]
+        per_frame = list(cast(Iterable[Any], thin)) if batched else [single]
         if len(per_frame) != n_frames:
             raise LabelError(f"{len(per_frame)} thin-id lists for {n_frames} frames")
         rows = [np.unique(np.asarray(f if isinstance(f, np.ndarray) else list(f), dtype=np.int64)) for f in per_frame]
@@ -202,6 +209,20 @@ def _frame_weights(
     out[index] = np.repeat(run_nu[fill], n)
 
 
+def pool_batch_weights(weight: Weights, config: WeightConfig | None = None, area_scale: float = 1.0) -> Weights:
+    """The batch-pooled weights of the authors' code from per-image ones (any shape, numpy or torch).
+
+    Every thin pixel of the batch (ν ≠ 1: an instance above p_min in its image) weighs
+    max(W_const / P, ν_min), where P counts the batch's thin pixels times `area_scale` (the
+    store's pixels per pixel of `weight`, when it was resized to the model's size); the rest
+    weigh 1."""
+    cfg = config or WeightConfig()
+    thin = weight != 1.0
+    count = float(thin.sum()) * area_scale
+    nu = max(cfg.w_const / count, cfg.nu_min) if count > 0 else 1.0
+    return weight * 0.0 + 1.0 + thin * (nu - 1.0)
+
+
 def shard_weights(
     shard: Shard,
     start: int = 0,
@@ -223,10 +244,16 @@ def shard_weights(
 
 
 def thin_rows(objects: Mapping[str, np.ndarray], *, include_proposals: bool) -> np.ndarray:
-    """Per row of an objects table, whether it counts as thin (see `thin_instance_ids`)."""
+    """Per row of an objects table, whether it counts as thin (see `thin_instance_ids`).
+
+    A proposal counts only on a frame without ground truth: where a person (or the
+    simulator) labelled the frame, their labels stand alone."""
     is_thin = np.asarray(objects["thin"], dtype=bool)
     if include_proposals:
-        is_thin = is_thin | is_proposal(np.asarray(objects["label"]))
+        proposal = is_proposal(np.asarray(objects["label"]))
+        frame = np.asarray(objects["frame"], dtype=np.int64)
+        labelled = np.isin(frame, frame[~proposal])
+        is_thin = is_thin | (proposal & ~labelled)
     return is_thin
 
 
@@ -237,7 +264,7 @@ def thin_instance_ids(
 
     The one rule for which instances are thin, shared by weights, loaders and exports:
     ground-truth thin rows (``thin`` true) always count; machine proposals (label
-    ``proposed``) count only with `include_proposals`.
+    ``proposed``) count only with `include_proposals`, and only on frames without ground truth.
     """
     n = max(stop - start, 0)
     frame = np.asarray(objects["frame"], dtype=np.int64)

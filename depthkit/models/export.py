@@ -18,6 +18,7 @@ from torch import nn
 from depthkit.errors import InputError
 from depthkit.models.load import checkpoint_kind, load_cpn, load_model
 from depthkit.models.sevae import SeVAE
+from depthkit.outputs import output_target
 
 __all__ = [
     "CollisionProbabilities",
@@ -117,6 +118,9 @@ def export_cpn(checkpoint: str | Path, out: str | Path, *, atol: float = 1e-4, s
 
 def export_model(checkpoint: str | Path, out: str | Path, *, torchscript: bool = False) -> ExportReport:
     """Export whatever `checkpoint` holds: a seVAE's encoder, or a CPN."""
+    output_target(out)  # a device, fifo or socket: refused before the checkpoint is read
+    if torchscript:
+        output_target(Path(out).with_suffix(".pt"))
     if checkpoint_kind(checkpoint) == "cpn":
         return export_cpn(checkpoint, out)
     return export_encoder(checkpoint, out, torchscript=torchscript)

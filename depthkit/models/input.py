@@ -5,9 +5,11 @@ Store depth (integer units, or metres with ``depth_unit_m=1``) is divided by the
 also what the training loader's workers run). The frame is then brought to the model's input
 size by the rule of `depthkit.geometry.fit_frame` (``fit="stretch"``, ``resample="mindepth"``):
 the output pixels' footprints partition the source, an output pixel takes the nearest valid
-depth of its footprint, is valid if any pixel of it is, and takes its largest weight (thin
-pixels keep their nu, computed at store resolution). A one-pixel-wide rod therefore survives
-any shrink factor, integer or not. An axis that grows takes each footprint's centre pixel.
+depth of its footprint, is valid if any pixel of it is, and takes the largest weight of its
+*valid* pixels (thin pixels keep their nu, computed at store resolution; 1 where none is
+valid). A one-pixel-wide rod therefore survives any shrink factor, integer or not, and a rod
+pixel the sensor dropped never makes a thin-weighted pixel whose depth is the background's.
+An axis that grows takes each footprint's centre pixel.
 """
 
 from __future__ import annotations
@@ -59,17 +61,18 @@ def resize_input(
         return depth, valid, weight
     th, tw = size
     far = torch.where(valid, depth, torch.full_like(depth, float("inf")))
+    seen = torch.where(valid, weight, torch.zeros_like(weight))  # weights of valid pixels only
     if h % th == 0 and w % tw == 0:  # equal footprints: pooling computes the same, faster
         k = (h // th, w // tw)
         near = -F.max_pool2d(-far, kernel_size=k, stride=k)
         v = F.max_pool2d(valid.to(depth.dtype), kernel_size=k, stride=k) > 0
-        wt = F.max_pool2d(weight, kernel_size=k, stride=k)
+        wt = F.max_pool2d(seen, kernel_size=k, stride=k)
     else:
         near = _footprint(far, size, "min")
         v = _footprint(valid.to(torch.uint8), size, "max") > 0
-        wt = _footprint(weight, size, "max")
+        wt = _footprint(seen, size, "max")
     d = torch.where(v, near, torch.full_like(near, INVALID_VALUE))
-    return d, v, wt
+    return d, v, torch.where(v, wt, torch.ones_like(wt))
 
 
 def depth_to_input(

@@ -48,6 +48,7 @@ __all__ = [
     "encoder_tags",
     "ensure_episode_latents",
     "latents_current",
+    "latents_precision",
     "read_latents",
     "write_latents",
 ]
@@ -58,8 +59,11 @@ EPISODE_LATENT_ARRAYS = (LATENT_ARRAY, FLIPPED_LATENT_ARRAY)
 CHUNK_FRAMES = 4096  # frames per zarr chunk of a latent array (2 MiB at J = 128)
 
 
-def encoder_tags(checkpoint: str | Path, model: SeVAE, config: SeVAEModelConfig) -> dict[str, Any]:
-    """The ``depthkit`` attribute of latents computed with `model` from `checkpoint`."""
+def encoder_tags(
+    checkpoint: str | Path, model: SeVAE, config: SeVAEModelConfig, precision: str = "fp32"
+) -> dict[str, Any]:
+    """The ``depthkit`` attribute of latents computed with `model` from `checkpoint` at the
+    resolved `precision` (``fp32`` or ``bf16``): a flight encodes as its CPN's latents were."""
     size = model.size
     return {
         "checkpoint": str(Path(checkpoint).resolve()),
@@ -67,7 +71,20 @@ def encoder_tags(checkpoint: str | Path, model: SeVAE, config: SeVAEModelConfig)
         "model": config.kind,
         "size": f"{size[0]}x{size[1]}",
         "latent_dim": model.latent_dim,
+        "precision": precision,
     }
+
+
+def latents_precision(store: Store, root: str = fmt.EPISODES, name: str = LATENT_ARRAY) -> str:
+    """The precision the latents under `root` were encoded with (their attribute; ``fp32``,
+    what depthkit always used, where it is absent)."""
+    for sid in store.shard_ids(root):
+        shard = store.shard(sid, root)
+        if shard.has(name):
+            tags = dict(shard.array(name).attrs).get("depthkit")
+            found = tags.get("precision") if isinstance(tags, dict) else None
+            return found if found in ("fp32", "bf16") else "fp32"
+    return "fp32"
 
 
 def latents_current(shard: Shard, names: Sequence[str], sha256: str) -> bool:
@@ -143,7 +160,7 @@ def _encode_shards(
     """Encode and publish each of `shards`; yields (shard id, frames) as each is published."""
     model, config = load_model(checkpoint, device)
     channels_last(model)
-    tags = encoder_tags(checkpoint, model, config)
+    tags = encoder_tags(checkpoint, model, config, precision)
     for shard in shards:
         values = {}
         for name in names:
@@ -168,18 +185,27 @@ def encode_store(
     device: str | torch.device = "cpu",
     precision: str = "auto",
     storage_options: dict[str, Any] | None = None,
+    advance: Callable[[int], None] = lambda _n: None,
 ) -> Iterator[tuple[str, int]]:
     """Encode every committed frame shard; yields (shard id, frames) as each shard is published.
 
     With bf16 (`depthkit.models.precision`) the latents are computed under autocast and
-    stored as float32, as always."""
+    stored as float32, as always. `advance` is called with the frames of each batch encoded."""
     if batch < 1:
         raise InputError(f"--batch must be at least 1, got {batch}")
     precision = resolve_precision(precision, device)
     st = open_store(store, "a", storage_options)
     shards = [st.shard(sid) for sid in st.shard_ids()]
     yield from _encode_shards(
-        st, shards, [LATENT_ARRAY], checkpoint, root=fmt.SHARDS, batch=batch, device=device, precision=precision
+        st,
+        shards,
+        [LATENT_ARRAY],
+        checkpoint,
+        root=fmt.SHARDS,
+        batch=batch,
+        device=device,
+        precision=precision,
+        advance=advance,
     )
 
 

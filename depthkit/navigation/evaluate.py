@@ -22,10 +22,20 @@ import numpy as np
 
 from depthkit.navigation.run import SECTION_NAMES, NavConfig, fly_course
 from depthkit.progress import make_progress
+from depthkit.sim.noise import apply_sensor_noise
 from depthkit.vehicle.camera import camera_intrinsics
 from depthkit.vehicle.dynamics import RobotState
 
-__all__ = ["Method", "NavJob", "evaluate_nav", "learned_scorer_factory", "start_state", "wilson_interval"]
+__all__ = [
+    "Method",
+    "NavJob",
+    "encoder_precision_of",
+    "evaluate_nav",
+    "learned_scorer_factory",
+    "sensor_camera",
+    "start_state",
+    "wilson_interval",
+]
 
 Z95 = 1.959964  # two-sided 95 % normal quantile
 
@@ -87,7 +97,6 @@ def learned_scorer_factory(
     from depthkit.models.load import load_cpn, load_model
     from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
     from depthkit.planning.planner import cpn_scorer
-    from depthkit.sim.noise import apply_sensor_noise
 
     if method.cpn == "oracle":
         raise ValueError("the geometry oracle needs the world: use oracle_factory")
@@ -98,6 +107,9 @@ def learned_scorer_factory(
         return lambda pose, depth_m: cpn_scorer(cpn, no_image, precision)
     channels_last(cpn)
     encoder = None
+    # the encoder runs at the precision the CPN's training latents were made with (fp32 for
+    # checkpoints that do not say), whatever the CPN runs at: a flight sees latents as in training
+    encoder_precision = resolve_precision(encoder_precision_of(state))
     if method.vae is not None:
         encoder, _ = load_model(method.vae)
         channels_last(encoder)
@@ -113,12 +125,44 @@ def learned_scorer_factory(
         x = depth_to_input(
             depth_m, valid & (depth_m <= max_depth_m), depth_unit_m=1.0, max_depth_m=max_depth_m, size=size
         )
-        with torch.no_grad(), autocast(precision):
+        with torch.no_grad():
             x = to_layout(x)
-            latent = encoder.encode(x)[0] if encoder is not None else cpn.image_features(x)[0]  # type: ignore[operator]
+            if encoder is not None:
+                with autocast(encoder_precision):
+                    latent = encoder.encode(x)[0]
+            else:
+                with autocast(precision):
+                    latent = cpn.image_features(x)[0]  # type: ignore[operator]
         return cpn_scorer(cpn, latent.float(), precision)
 
     return make
+
+
+def encoder_precision_of(cpn_state: dict[str, Any]) -> str:
+    """The precision a CPN checkpoint's training latents were encoded with: ``fp32`` or ``bf16``
+    (``fp32``, what episode latents have always been made with, where it does not say)."""
+    found = cpn_state.get("latent_precision")
+    return found if found in ("fp32", "bf16") else "fp32"
+
+
+def sensor_camera(
+    render: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    world: Any,
+    fx: float,
+    max_depth_m: float,
+    rng: np.random.Generator,
+) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """`render` as a stereo camera would report it: the sim's sensor noise model
+    (`depthkit.sim.noise`, as ``ingest sim --sensor-noise`` applies it, thin-obstacle dropouts
+    included), invalid pixels 0. Every method flies through the same noisy camera."""
+    thin_ids = [o.instance for o in world.objects if o.thin]
+
+    def noisy(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        depth, ids = render(pose)
+        depth, valid = apply_sensor_noise(depth, ids, fx, thin_ids, rng, max_depth_m)
+        return np.where(valid, depth, 0.0).astype(np.float32), ids
+
+    return noisy
 
 
 def _run_job(job: NavJob) -> dict[str, Any]:
@@ -142,7 +186,7 @@ def _run_job(job: NavJob) -> dict[str, Any]:
 
             make = oracle
         else:
-            make = learned_scorer_factory(job.method, job.max_depth_m, job.sensor_noise, intr.fx)
+            make = learned_scorer_factory(job.method, job.max_depth_m, False, intr.fx)  # noise: in the camera
         recorder = None
         if job.rrd is not None:
             from depthkit.view.flight import FlightRecorder, flight_entity
@@ -150,7 +194,12 @@ def _run_job(job: NavJob) -> dict[str, Any]:
             entity = flight_entity(job.method.name, job.preset, job.run)
             action_dt = job.config.timing.action_dt
             recorder = FlightRecorder(job.rrd, entity, world, intr, job.width, job.height, action_dt=action_dt)
-        result = fly_course(world, make, lambda p: renderer.render(world, p), job.config, start, on_decision=recorder)
+        camera: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] = lambda p: renderer.render(world, p)  # noqa: E731
+        if job.sensor_noise:
+            camera = sensor_camera(
+                camera, world, intr.fx, job.max_depth_m, np.random.default_rng([job.seed, job.run, 1])
+            )
+        result = fly_course(world, make, camera, job.config, start, on_decision=recorder)
         if recorder is not None:
             recorder.finish(result.trajectory, result.collision_point, result.outcome)
     finally:
@@ -166,21 +215,20 @@ def _run_job(job: NavJob) -> dict[str, Any]:
 
 
 def _picture(out: Path, row: dict[str, Any], config: NavConfig) -> None:
-    from depthkit import viz
-    from depthkit.episodes.plot import draw_track, top_down
+    from depthkit.episodes.plot import save_flight_picture
     from depthkit.sim.world import generate_world, preset_config
 
     world = generate_world(preset_config(row["preset"], seed=row["world_seed"]))
-    traj = np.asarray(row["trajectory"])
-    lo_y, hi_y = min(-10.0, traj[:, 1].min() - 5), max(10.0, traj[:, 1].max() + 5)
-    img, affine = top_down(world, config.height_m, px_per_m=6, bounds=((0.0, lo_y), (world.bounds[1][0], hi_y)))
-    crash = np.asarray(row["collision_point"][:2]) if row["collision_point"] else None
-    draw_track(img, affine, traj[:, :2], (30, 90, 220), crash)
-    for k in range(1, 3):  # section borders
-        x = int(k * config.section_length_m * 6)
-        img[:, x] = (150, 150, 150)
-    text = f"{row['method']} {row['preset']} run {row['run']}: {row['outcome']}"
-    viz.save_png(out, viz.label_tile(img, text))
+    title = f"{row['method']}, {row['preset']} course, run {row['run']}: {row['outcome']}"
+    save_flight_picture(
+        out,
+        world,
+        np.asarray(row["trajectory"]),
+        row["collision_point"],
+        title=title,
+        height_m=config.height_m,
+        section_length_m=config.section_length_m,
+    )
 
 
 def evaluate_nav(

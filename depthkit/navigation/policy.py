@@ -44,8 +44,8 @@ class PolicyConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.explore <= 1.0:
             raise EpisodeError(f"--explore must be between 0 and 1, got {self.explore}")
-        if self.speed <= 0:
-            raise EpisodeError(f"--speed must be positive, got {self.speed}")
+        if not 0 < self.speed < np.inf:  # NaN fails too
+            raise EpisodeError(f"--speed must be positive and finite, got {self.speed}")
 
     def describe(self) -> str:
         vae = f", vae={self.vae}" if self.vae else ""

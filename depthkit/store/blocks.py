@@ -24,6 +24,7 @@ from zarr.core.buffer import cpu, default_buffer_prototype
 from zarr.core.sync import sync
 
 from depthkit.errors import CorruptDataError
+from depthkit.store.digests import digest_from_shard_bytes, mismatch, verify_blocks
 
 __all__ = [
     "EncodedBlock",
@@ -177,11 +178,15 @@ class EncodedBlock:
         return out
 
 
-def read_encoded_block(arr: zarr.Array, shard_index: int, where: str | None = None) -> EncodedBlock:
+def read_encoded_block(
+    arr: zarr.Array, shard_index: int, where: str | None = None, digest: tuple[str, str] | None = None
+) -> EncodedBlock:
     """Zarr shard `shard_index` of `arr` as fetched, frames still compressed.
 
     The shard index's CRC32C and bounds are checked here, each frame's checksum when it is
-    decoded; `where` names the array in errors (default: its path in the store).
+    decoded; `where` names the array in errors (default: its path in the store). `digest`,
+    (the array's place, the block's recorded digest), is checked against the fetched bytes,
+    so a file swapped, replaced or deleted is an error (`depthkit.store.digests`).
     """
     assert arr.shards is not None
     where = where or arr.path or "array"
@@ -193,9 +198,13 @@ def read_encoded_block(arr: zarr.Array, shard_index: int, where: str | None = No
     frame_shape = tuple(arr.shape[1:])
     dtype = np.dtype(arr.dtype.to_native_dtype() if hasattr(arr.dtype, "to_native_dtype") else arr.dtype)
     if not fast_layout(arr):
+        if digest is not None:
+            verify_blocks(arr, digest[0], where, {shard_index: digest[1]}, [shard_index])
         frames = read_frames(arr, start, stop, where)
         return EncodedBlock(frame_shape, dtype, arr.fill_value, decoded=frames, where=where, first_frame=start)
     buf = sync(arr.store.get(_shard_key(arr, shard_index), prototype=default_buffer_prototype()))
+    if digest is not None and buf is None and digest_from_shard_bytes(arr, digest[0], shard_index, None) != digest[1]:
+        raise mismatch(where, [shard_index], (per, arr.shape[0]))
     if buf is None:  # shard never written: all fill value
         return EncodedBlock(
             frame_shape, dtype, arr.fill_value, decoded=np.full((stop - start, *frame_shape), arr.fill_value, dtype)
@@ -214,6 +223,8 @@ def read_encoded_block(arr: zarr.Array, shard_index: int, where: str | None = No
     data_end = np.uint64(len(raw) - index_size - 4)
     if filled.any() and bool((used[filled, 0] + used[filled, 1] > data_end).any()):
         raise _damaged(where, frames_here, "shard index points beyond the data")
+    if digest is not None and digest_from_shard_bytes(arr, digest[0], shard_index, raw.data) != digest[1]:
+        raise mismatch(where, [shard_index], (per, arr.shape[0]))  # intact bytes, but not this array's
     zstd = type(_inner_codec(arr)).__name__ == "ZstdCodec"
     return EncodedBlock(
         frame_shape,

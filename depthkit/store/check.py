@@ -1,8 +1,9 @@
 """``depthkit check``: is every shard of a store what the format promises?
 
 Without ``deep`` only metadata is read: the attributes of every shard against the schema,
-completeness, array shapes, dtypes and codec chains, the objects table and the datapoint
-indices. With ``deep`` every chunk is fetched, its CRC32C checked and its frames decoded,
+completeness, array shapes, dtypes and codec chains, every array's digests (from the shard
+indexes and chunk checksums: a file swapped, replaced or deleted), the objects table and
+the datapoint indices. With ``deep`` every chunk is fetched, its CRC32C checked and its frames decoded,
 and the two promises readers rely on are checked per frame: depth is 0 exactly where
 ``valid`` is false, and every instance id in a map has its row in the objects table.
 ``repair`` reinstates shards parked by a killed ``--replace``; it changes nothing else.
@@ -24,6 +25,7 @@ import zarr
 from depthkit.errors import CorruptDataError, StoreError
 from depthkit.store import format as fmt
 from depthkit.store.blocks import checksummed, read_encoded_block, read_frames
+from depthkit.store.members import child_names, open_member
 from depthkit.store.store import Shard, Store, open_store, recover_parked
 
 __all__ = ["CheckReport", "ShardReport", "check_store"]
@@ -79,14 +81,29 @@ class CheckReport:
         return "\n".join(lines)
 
 
-def _members(store: Store, root: str) -> list[tuple[str, zarr.Group]]:
+def _members(store: Store, root: str, report: CheckReport) -> list[tuple[str, zarr.Group]]:
+    """The groups under `root`; metadata that does not parse is a problem of its own row."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
             grp = zarr.open_group(store.group.store, path=root, mode="r")
         except (FileNotFoundError, zarr.errors.GroupNotFoundError):
             return []
-        return sorted(grp.groups())
+        except (ValueError, TypeError) as exc:
+            report.problems.append(f"{root}/zarr.json: not valid zarr metadata ({str(exc).splitlines()[0]})")
+            return []
+        found = []
+        for name in child_names(grp):
+            try:
+                member = open_member(grp, name, f"{store.path}/{root}")
+            except StoreError as exc:
+                row = ShardReport(f"{root}/{name}")
+                row.problems.append(str(exc).removeprefix(f"{store.path}/{root}/{name}/"))
+                report.rows.append(row)
+                continue
+            if isinstance(member, zarr.Group):
+                found.append((name, member))
+        return found
 
 
 def _native(arr: zarr.Array) -> np.dtype[Any]:
@@ -98,13 +115,13 @@ def _check_arrays(shard: Shard, store: Store, report: ShardReport) -> list[str]:
     """Shapes, dtypes, layout and checksums of the frame arrays; returns those fit to decode."""
     h, w, n = store.meta.height, store.meta.width, shard.n_frames
     for name in REQUIRED:
-        if not shard.has(name):
+        if name not in shard.array_names:
             report.problems.append(f"array {name} is missing")
     usable = []
     for name, (dtype, trailing) in fmt.FRAME_ARRAYS.items():
-        if not shard.has(name):
+        if name not in shard.array_names:
             continue
-        arr = shard.array(name)
+        arr = shard.array(name, checked=False)
         bad = len(report.problems)
         if tuple(arr.shape) != (n, h, w, *trailing):
             report.problems.append(f"{name} has shape {tuple(arr.shape)}, expected {(n, h, w, *trailing)}")
@@ -116,17 +133,34 @@ def _check_arrays(shard: Shard, store: Store, report: ShardReport) -> list[str]:
             report.problems.append(f"{name} has no checksums (format 1 layout: run 'depthkit migrate')")
         if len(report.problems) == bad:
             usable.append(name)
-    if shard.has("timestamp_ns"):
-        ts = shard.array("timestamp_ns")
+    if "timestamp_ns" in shard.array_names:
+        ts = shard.array("timestamp_ns", checked=False)
         if tuple(ts.shape) != (n,) or _native(ts) != np.int64:
             report.problems.append(f"timestamp_ns is {_native(ts)} {tuple(ts.shape)}, expected int64 {(n,)}")
     return usable
 
 
+def _check_digests(shard: Shard, report: ShardReport) -> None:
+    """Every array's blocks against the digests recorded at commit: read from the indexes, no decoding."""
+    prefix = f"{shard.label}/"
+    present = set(shard.stored_arrays())
+    for name in sorted(present - set(shard.digests)):
+        report.problems.append(f"{name} has no digest (added to the shard after its commit?)")
+    for name in sorted(shard.digests):
+        if name not in present:
+            if f"array {name} is missing" not in report.problems:
+                report.problems.append(f"array {name} is missing (its digests are recorded)")
+            continue
+        try:
+            shard.verify(name)
+        except CorruptDataError as exc:
+            report.problems.append(str(exc).removeprefix(prefix).split("; ")[0])
+
+
 def _check_objects(shard: Shard, report: ShardReport) -> dict[str, np.ndarray] | None:
     try:
-        obj = shard.objects()
-    except (KeyError, CorruptDataError) as exc:
+        obj = shard.objects(verify=False)  # its digests are `_check_digests`'s
+    except (KeyError, StoreError) as exc:
         report.problems.append(f"objects table unreadable: {exc}")
         return None
     lengths = {c: len(v) for c, v in obj.items()}
@@ -152,7 +186,7 @@ def _deep_block(shard: Shard, names: list[str], block: int, rows: dict[int, set[
     encoded = {}
     for name in names:
         try:
-            encoded[name] = read_encoded_block(shard.array(name), block, shard.where(name))
+            encoded[name] = read_encoded_block(shard.array(name, checked=False), block, shard.where(name))
         except CorruptDataError as exc:
             problems.append(str(exc).removeprefix(prefix).split("; ")[0])
     if not encoded:
@@ -189,8 +223,13 @@ def _check_shard(
         report.problems.append(str(exc).removeprefix(f"{store.path}/{root}/{sid}: "))
         return report
     report.frames = shard.n_frames
-    names = _check_arrays(shard, store, report)
-    obj = _check_objects(shard, report)
+    try:
+        names = _check_arrays(shard, store, report)
+        _check_digests(shard, report)
+        obj = _check_objects(shard, report)
+    except StoreError as exc:  # an array's or table's metadata that does not parse
+        report.problems.append(str(exc).removeprefix(f"{shard.label}/"))
+        return report
     if not deep:
         return report
     rows: dict[int, set[int]] = {}
@@ -199,11 +238,14 @@ def _check_shard(
             rows.setdefault(int(f), set()).add(int(i))
     frame_arrays = set(fmt.FRAME_ARRAYS)
     for name in sorted(shard.array_names - frame_arrays):  # timestamps, latents, per-step arrays
-        arr = shard.array(name)
+        arr = shard.array(name, checked=False)
         try:
-            read_frames(arr, 0, arr.shape[0], shard.where(name)) if arr.ndim else arr[...]
+            values = np.asarray(read_frames(arr, 0, arr.shape[0], shard.where(name)) if arr.ndim else arr[...])
         except CorruptDataError as exc:
             report.problems.append(str(exc).removeprefix(f"{store.path}/{root}/{sid}/").split("; ")[0])
+            continue
+        if values.dtype.kind == "f" and not np.isfinite(values).all():  # an episode's states, latents
+            report.problems.append(f"{name} holds {int(np.count_nonzero(~np.isfinite(values)))} NaN or inf values")
     if "instances" not in names:
         rows = {}
     futures = [pool.submit(_deep_block, shard, names, b, rows) for b in range(shard.n_blocks)] if names else []
@@ -284,15 +326,20 @@ def check_store(
     episodes: dict[str, int] = {}
     with ThreadPoolExecutor(max(1, workers), thread_name_prefix="depthkit-check") as pool:
         for root in (fmt.SHARDS, fmt.EPISODES):
-            for sid, group in _members(store, root):
+            for sid, group in _members(store, root, report):
                 if cast(dict[str, Any], group.attrs.get(fmt.ATTRS_KEY, {})).get("complete") is not True:
                     continue  # uncommitted: listed in the notes above, never read
                 row = _check_shard(store, root, sid, group, deep, pool)
                 report.rows.append(row)
                 if root == fmt.EPISODES and row.ok:
                     episodes[sid] = row.frames
-    for name, group in _members(store, fmt.DATAPOINTS):
+    for name, group in _members(store, fmt.DATAPOINTS, report):
         if cast(dict[str, Any], group.attrs.get(fmt.ATTRS_KEY, {})).get("complete") is False:
             continue  # being swapped in on an object store: in the notes above
-        report.rows.append(_check_datapoints(store, name, group, episodes))
+        try:
+            report.rows.append(_check_datapoints(store, name, group, episodes))
+        except (ValueError, TypeError) as exc:  # an array's metadata that does not parse
+            row = ShardReport(f"{fmt.DATAPOINTS}/{name}")
+            row.problems.append(f"metadata does not parse ({str(exc).splitlines()[0]})")
+            report.rows.append(row)
     return report

@@ -15,6 +15,7 @@ __all__ = [
     "DEFAULT_HEIGHT",
     "DEFAULT_MAX_DEPTH_M",
     "DEFAULT_WIDTH",
+    "DIGESTS",
     "EPISODES",
     "FORMAT",
     "FRAMES_PER_SHARD",
@@ -31,8 +32,9 @@ __all__ = [
 ]
 
 FORMAT: Final = "depthkit.store"
-VERSION: Final = 2  # 2: a CRC32C on every chunk (1: none; 'depthkit migrate' upgrades)
+VERSION: Final = 3  # 3: digests bind arrays to their place; 2: a CRC32C on every chunk ('depthkit migrate' upgrades)
 ATTRS_KEY: Final = "depthkit"  # every depthkit attribute lives under this key
+DIGESTS: Final = "digests"  # shard attribute: per array, one CRC32C per block (depthkit.store.digests)
 SHARDS: Final = "shards"
 EPISODES: Final = "episodes"  # collision-episode shards: frame arrays plus per-step state/action
 DATAPOINTS: Final = "datapoints"  # named CPN datapoint sets indexing episode frames

@@ -37,6 +37,7 @@ __all__ = [
     "obstore_config",
     "parse_location",
     "parse_storage_options",
+    "remote_error_line",
     "zarr_store",
 ]
 
@@ -45,6 +46,7 @@ Backend = Literal["obstore", "fsspec"]
 DEFAULT_BACKEND: Final[Backend] = "obstore"
 _S3_SCHEMES: Final = ("s3", "s3a")
 _EXTRA_HINT: Final = "pip install 'depthkit[s3]'"
+_NESTED: Final = ("client_kwargs", "config_kwargs", "client_options")  # options that are objects themselves
 
 
 # -- --storage-option key=value ---------------------------------------------------------
@@ -91,6 +93,12 @@ def parse_storage_options(pairs: Iterable[str], base: Mapping[str, Any] | None =
                 raise InputError(f"--storage-option {pair!r}: {name} is already set to a plain value")
             node = child
         node[leaf] = _typed(value)
+    for name in _NESTED:
+        if name in out and not isinstance(out[name], dict):
+            raise InputError(
+                f"--storage-option {name}={out[name]!r}: {name} takes a JSON object "
+                f'({name}={{"region_name": "eu-west-1"}}) or dotted keys ({name}.region_name=eu-west-1)'
+            )
     return out
 
 
@@ -212,8 +220,12 @@ def _obstore_store(location: Location, read_only: bool) -> ZarrStore:
                 config["region"] = region
         try:
             raw: Any = S3Store(parts.netloc, **{k: v for k, v in kwargs.items() if v is not None})
-        except Exception as exc:  # obstore raises its own config errors
-            raise InputError(f"{location}: bad storage options ({exc})") from None
+        except Exception as exc:  # obstore raises its own config errors, with a debug dump after the first line
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(
+                f"{location}: bad --storage-option: {first} (known: endpoint_url, key, secret, token, anon, "
+                "client_kwargs.region_name, or obstore's own S3 config names)"
+            ) from None
     else:
         try:
             raw = from_url(location.url, **location.storage_options)
@@ -365,3 +377,62 @@ def _create_fsspec(fs: Any, path: str, data: bytes) -> bool:
 
         return _retrying(lambda: sync(fs._pipe_file(path, data, mode="create")))
     return _retrying(lambda: fs.pipe_file(path, data, mode="create"))
+
+
+# -- object-store failures as one line -----------------------------------------------------
+# the libraries between depthkit and an object store; an error from one of them (or an
+# OSError whose text carries theirs) is the store's, not a bug of depthkit's
+_REMOTE_MODULES: Final = ("obstore", "botocore", "aiobotocore", "aiohttp", "s3fs", "urllib3", "gcsfs", "adlfs")
+_NO_CREDENTIALS: Final = (
+    "169.254.169.254",  # obstore fell back to the cloud metadata service: nothing else gave credentials
+    "NoCredentialsError",
+    "Unable to locate credentials",
+    "UnauthenticatedError",
+    "InvalidAccessKeyId",
+    "SignatureDoesNotMatch",
+)
+_UNREACHABLE: Final = (
+    "error sending request",
+    "Connection refused",
+    "Cannot connect to host",
+    "EndpointConnectionError",
+    "Could not connect to the endpoint",
+    "ConnectTimeout",
+    "dns error",
+    "ClientConnectorError",
+)
+
+
+def remote_error_line(exc: BaseException, url: str, storage_options: Mapping[str, Any] | None = None) -> str | None:
+    """One line for a failure to reach or use the object store at `url`: what went wrong and
+    what to fix (the endpoint, the credentials, the bucket). None when `exc` is not such a
+    failure, so that everything else keeps its own handling."""
+    chain: list[BaseException] = []
+    seen: BaseException | None = exc
+    while seen is not None and seen not in chain:
+        chain.append(seen)
+        seen = seen.__cause__ or (None if seen.__suppress_context__ else seen.__context__)
+    text = " ".join(f"{type(e).__name__} {e}" for e in chain)
+    remote = any(type(e).__module__.split(".")[0] in _REMOTE_MODULES for e in chain)
+    if not remote and not (isinstance(exc, OSError) and "://" in text):
+        return None
+    options = storage_options or {}
+    endpoint = str(
+        options.get("endpoint_url") or os.environ.get("AWS_ENDPOINT_URL") or "the object store's default endpoint"
+    )
+    bucket = urlsplit(url).netloc
+    if "NoSuchBucket" in text:
+        return f"{url}: bucket {bucket!r} does not exist at {endpoint}; create it or correct the URL"
+    if any(marker in text for marker in _NO_CREDENTIALS):
+        return (
+            f"{url}: no valid credentials for {endpoint}; set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, "
+            "an ~/.aws profile, or -S key=... -S secret=... (-S anon=true for a public bucket)"
+        )
+    if any(marker in text for marker in ("AccessDenied", "PermissionDenied", "403 Forbidden")):
+        return f"{url}: access denied at {endpoint}; the credentials lack permission for bucket {bucket!r}"
+    if any(marker in text for marker in _UNREACHABLE):
+        return f"{url}: cannot reach the object store at {endpoint}; is it running, and is -S endpoint_url right?"
+    if not remote:
+        return None
+    first = next((line.strip() for line in str(exc).splitlines() if line.strip()), type(exc).__name__)
+    return f"{url}: the object store at {endpoint} failed: {first}"

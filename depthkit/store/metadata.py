@@ -345,10 +345,34 @@ class LocalStoreMeta:
 
     def shards(self) -> Iterator[LocalShardMeta]:
         for sid in self.shard_ids():
-            meta = _node(self.root / fmt.SHARDS / sid)
-            if meta is None or meta["node_type"] != "group":
-                raise Unrecognized(self.root / fmt.SHARDS / sid)
-            yield LocalShardMeta(self, sid, dict(_attrs(meta, self.root / fmt.SHARDS / sid)))
+            yield self.shard(sid)
+
+    def shard(self, shard_id: str, root: str = fmt.SHARDS) -> LocalShardMeta:
+        """A shard `shard_ids(root)` listed (frame shards or episode shards)."""
+        meta = _node(self.root / root / shard_id)
+        if meta is None or meta["node_type"] != "group":
+            raise Unrecognized(self.root / root / shard_id)
+        return LocalShardMeta(self, shard_id, dict(_attrs(meta, self.root / root / shard_id)), root)
+
+    def datapoint_sets(self) -> dict[str, int]:
+        """Name -> datapoints of each datapoint set, as zarr lists them (one being swapped in left out)."""
+        folder = self.root / fmt.DATAPOINTS
+        group = _node(folder)
+        if group is None:
+            return {}
+        if group["node_type"] != "group":
+            raise Unrecognized(folder)
+        out = {}
+        for name, member in _members(folder).items():
+            if member["node_type"] != "group":
+                continue
+            attrs = _attrs(member, folder / name)
+            if attrs.get("complete") is not False:
+                n = attrs.get("n", 0)
+                if not isinstance(n, int):
+                    raise Unrecognized(folder / name)
+                out[name] = n
+        return out
 
     def stale_staging(self) -> list[str]:
         return stale_staging(self.root)

@@ -7,12 +7,16 @@ readable and is simply run again (shards already upgraded are skipped).
 
 - 1 -> 2: a CRC32C on every chunk of every shard array (frames, timestamps, objects,
   latents), appended to the array's compressor chain; the pixels are unchanged.
+- 2 -> 3: the digests that bind every array's files to their shard, array and block
+  (`depthkit.store.digests`), computed from the shard indexes and chunk checksums and
+  recorded in each shard's attributes; no data file changes (the staging copy links them).
+  The digests record what the files hold now: damage from before is found by
+  ``depthkit check --deep`` run first, not by the digests.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
@@ -23,15 +27,28 @@ from zarr.codecs import Crc32cCodec
 from depthkit.errors import StoreError, StoreVersionError
 from depthkit.store import format as fmt
 from depthkit.store.blocks import checksummed, fast_layout, read_block, read_frames, write_block
-from depthkit.store.staging import publish, stage_copy, staging_dir
+from depthkit.store.commit import write_group_attrs
+from depthkit.store.digests import shard_digests
+from depthkit.store.location import parse_location, zarr_store
+from depthkit.store.staging import discard, publish, stage_copy, staging_dir
 from depthkit.store.store import Store, StoreMeta
 
 __all__ = ["MIGRATIONS", "migrate", "store_version"]
 
 
-def store_version(path: str | os.PathLike[str]) -> int:
+Options = dict[str, Any] | None  # storage options of a store at an object-store URL
+
+
+def _root(path: str | os.PathLike[str], storage_options: Options, mode: str = "r") -> zarr.Group:
+    """The root group of the store at `path`, a folder or an object-store URL."""
+    location = parse_location(path, storage_options)
+    target: Any = str(path) if location.is_local else zarr_store(location, read_only=mode == "r")
+    return zarr.open_group(target, mode=mode)  # type: ignore[arg-type]
+
+
+def store_version(path: str | os.PathLike[str], storage_options: Options = None) -> int:
     try:
-        group = zarr.open_group(str(path), mode="r")
+        group = _root(path, storage_options)
     except (FileNotFoundError, zarr.errors.GroupNotFoundError):
         raise StoreError(f"{path}: no such store") from None
     attrs = group.attrs.get(fmt.ATTRS_KEY)
@@ -91,19 +108,25 @@ def _checksum_shard(store: Store, root: str, shard_id: str) -> bool:
             _add_crc(cast(zarr.Array, src[name]), group, leaf, f"{store.path}/{root}/{shard_id}/{name}")
         publish(store, staging, shard_id, replace=True, root=root)
     except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
+        discard(staging)
         raise
     return True
 
 
-def _v1_to_v2(path: str) -> None:
-    group = zarr.open_group(path, mode="r+")
+def _store_at(path: str, version: int, storage_options: Options = None) -> Store:
+    """The store at `path`, of format `version`, opened for migrating (`open_store` refuses it)."""
+    group = _root(path, storage_options, "r+")
     attrs = cast(dict[str, Any], group.attrs[fmt.ATTRS_KEY])
     meta = StoreMeta(
-        int(attrs["height"]), int(attrs["width"]), float(attrs["depth_unit_m"]), float(attrs["max_depth_m"]), 1
+        int(attrs["height"]), int(attrs["width"]), float(attrs["depth_unit_m"]), float(attrs["max_depth_m"]), version
     )
-    store = Store(path, group, meta, "a")
-    if not store.is_local:
+    location = parse_location(path, storage_options)
+    return Store(path if location.is_local else location.url, group, meta, "a", location=location)
+
+
+def _v1_to_v2(path: str, storage_options: Options = None) -> None:
+    store = _store_at(path, 1, storage_options)
+    if not store.is_local:  # format 1 was only ever written locally
         raise StoreError(f"{path}: migrating format 1 needs a local store")
     for root in (fmt.SHARDS, fmt.EPISODES):
         base = Path(store.local_path) / root
@@ -111,13 +134,49 @@ def _v1_to_v2(path: str) -> None:
             _checksum_shard(store, root, shard_id)
 
 
+def _digest_shard(store: Store, root: str, shard_id: str) -> bool:
+    """Record the digests of one shard; False if it has them.
+
+    Locally through a staging copy of links, published; on an object store by rewriting the
+    shard's ``zarr.json`` in place, one PUT that leaves it committed throughout.
+    """
+    src = zarr.open_group(store.group.store, path=f"{root}/{shard_id}", mode="r")
+    attrs = dict(cast(dict[str, Any], src.attrs.get(fmt.ATTRS_KEY, {})))
+    digests = shard_digests(src, root, shard_id)
+    if attrs.get(fmt.DIGESTS) == digests:
+        return False  # done by a migration killed later
+    if not store.is_local:
+        write_group_attrs(store.group.store, f"{root}/{shard_id}", attrs | {fmt.DIGESTS: digests})
+        return True
+    src_path = store.local_path / root / shard_id
+    staging = staging_dir(store, shard_id, "migrate")
+    try:
+        stage_copy(src_path, staging)
+        copy = zarr.open_group(str(staging), mode="r+")
+        attrs[fmt.DIGESTS] = shard_digests(copy, root, shard_id)
+        copy.attrs[fmt.ATTRS_KEY] = attrs
+        publish(store, staging, shard_id, replace=True, root=root)
+    except BaseException:
+        discard(staging)
+        raise
+    return True
+
+
+def _v2_to_v3(path: str, storage_options: Options = None) -> None:
+    store = _store_at(path, 2, storage_options)
+    for root in (fmt.SHARDS, fmt.EPISODES):
+        for shard_id in store.shard_ids(root):
+            _digest_shard(store, root, shard_id)
+
+
 # version N -> function upgrading the store at a path from version N to N + 1
-MIGRATIONS: dict[int, Callable[[str], None]] = {1: _v1_to_v2}
+MIGRATIONS: dict[int, Callable[[str, Options], None]] = {1: _v1_to_v2, 2: _v2_to_v3}
 
 
-def migrate(path: str | os.PathLike[str]) -> list[int]:
-    """Upgrade the store at `path` to the current format; returns the versions passed through."""
-    version = store_version(path)
+def migrate(path: str | os.PathLike[str], storage_options: Options = None) -> list[int]:
+    """Upgrade the store at `path` (a folder or, from format 2 on, an object-store URL) to the
+    current format; returns the versions passed through."""
+    version = store_version(path, storage_options)
     if version > fmt.VERSION:
         raise StoreVersionError(f"{path}: format version {version} is newer than this depthkit ({fmt.VERSION})")
     passed = []
@@ -125,8 +184,8 @@ def migrate(path: str | os.PathLike[str]) -> list[int]:
         step = MIGRATIONS.get(version)
         if step is None:
             raise StoreVersionError(f"{path}: no migration from format version {version}")
-        step(str(path))
-        group = zarr.open_group(str(path), mode="r+")
+        step(str(path), storage_options)
+        group = _root(path, storage_options, "r+")
         attrs = dict(cast(dict[str, Any], group.attrs[fmt.ATTRS_KEY]))
         attrs["version"] = version + 1
         group.attrs[fmt.ATTRS_KEY] = attrs

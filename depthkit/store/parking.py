@@ -18,8 +18,9 @@ from pathlib import Path
 
 from depthkit.store import format as fmt
 
-__all__ = ["Parked", "park_name", "parked_shards", "recover_parked", "stale_staging"]
+__all__ = ["Parked", "park_name", "parked_shards", "process_alive", "recover_parked", "stale_staging"]
 
+HEARTBEAT = ".alive"  # the suffix of writers' heartbeats (depthkit.store.heartbeat.SUFFIX)
 _PARKED = re.compile(r"^(?P<id>.+)\.replaced\.(?P<root>shards|episodes|datapoints)\.(?P<pid>\d+)\.[0-9a-f]+$")
 
 
@@ -28,7 +29,8 @@ def park_name(shard_id: str, root: str) -> str:
     return f"{shard_id}.replaced.{root}.{os.getpid()}.{uuid.uuid4().hex[:12]}"
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process `pid` of this host runs (a process of another user counts as running)."""
     if pid == os.getpid():
         return True
     try:
@@ -66,15 +68,19 @@ def parked_shards(root: Path) -> list[Parked]:
         if m is None:
             continue
         target = root / m["root"] / m["id"] / "zarr.json"
-        out.append(Parked(entry.name, m["id"], m["root"], int(m["pid"]), _alive(int(m["pid"])), target.is_file()))
+        pid = int(m["pid"])
+        out.append(Parked(entry.name, m["id"], m["root"], pid, process_alive(pid), target.is_file()))
     return out
 
 
 def stale_staging(root: Path) -> list[str]:
-    """Names under ``.staging/`` of the local store `root` that killed writers left, parked shards excluded."""
+    """Names under ``.staging/`` of the local store `root` that writers are building or killed ones
+    left; parked shards and heartbeats (`depthkit.store.heartbeat`) excluded."""
     staging = root / fmt.STAGING
     parked = {p.name for p in parked_shards(root)}
-    return sorted(p.name for p in staging.iterdir() if p.name not in parked) if staging.is_dir() else []
+    if not staging.is_dir():
+        return []
+    return sorted(p.name for p in staging.iterdir() if p.name not in parked and not p.name.endswith(HEARTBEAT))
 
 
 def recover_parked(root: Path) -> tuple[list[str], list[str]]:

@@ -25,28 +25,69 @@ from typing import Any
 
 import zarr
 
-from depthkit.errors import ShardExistsError, StoreError
+from depthkit.errors import ShardExistsError, StagingLostError, StoreError
 from depthkit.store import format as fmt
-from depthkit.store.commit import apply_lease, delete_under, mark_ready, take_lease
+from depthkit.store.commit import apply_lease, delete_under, lease_path, mark_ready, take_lease
+from depthkit.store.digests import with_digests
+from depthkit.store.heartbeat import Heartbeat, start_heartbeat
 from depthkit.store.parking import park_name
 from depthkit.store.store import Store
 
-__all__ = ["ShardRewrite", "publish", "rewrite_shard", "stage_copy", "staging_dir"]
+__all__ = ["ShardRewrite", "discard", "heartbeat_of", "publish", "rewrite_shard", "stage_copy", "staging_dir"]
+
+_heartbeats: dict[Path, Heartbeat] = {}  # staging folders of this process, until published or discarded
 
 
 def staging_dir(store: Store, shard_id: str, purpose: str, *, create_store_dirs: bool = True) -> Path:
-    """A fresh, unique folder path under the store's ``.staging/`` for building `shard_id`.
+    """A fresh, empty folder under the store's ``.staging/`` for building `shard_id`.
 
-    The folder itself is not made (zarr makes it); ``.staging/`` is. With
-    `create_store_dirs` False the store folder must already exist: a store removed meanwhile
-    must not come back half made, so that case raises a `StoreError`.
+    Its heartbeat (`depthkit.store.heartbeat`) is made first and renewed until `publish`
+    or `discard`, so ``depthkit gc`` leaves the folder alone while this process builds in
+    it. With `create_store_dirs` False the store folder must already exist: a store removed
+    meanwhile must not come back half made, so that case raises a `StoreError`.
     """
     path = store.local_path / fmt.STAGING / f"{shard_id}.{purpose}.{uuid.uuid4().hex[:12]}"
     try:
         path.parent.mkdir(parents=create_store_dirs, exist_ok=True)
     except FileNotFoundError:
         raise StoreError(f"{store.path}: the store was removed while a writer opened it") from None
+    heartbeat = start_heartbeat(store, f"{fmt.STAGING}/{path.name}", purpose)
+    try:
+        path.mkdir()
+    except BaseException:
+        heartbeat.release()
+        raise
+    _heartbeats[path] = heartbeat
     return path
+
+
+def discard(staging: Path) -> None:
+    """Remove a staging folder this process made, and its heartbeat."""
+    shutil.rmtree(staging, ignore_errors=True)
+    _release(staging)
+
+
+def heartbeat_of(staging: Path) -> Heartbeat | None:
+    """The heartbeat this process renews for its staging folder `staging` (None: not its own)."""
+    return _heartbeats.get(staging)
+
+
+def _release(staging: Path) -> None:
+    heartbeat = _heartbeats.pop(staging, None)
+    if heartbeat is not None:
+        heartbeat.release()
+
+
+def _verify(store: Store, staging: Path, shard_id: str) -> None:
+    """Renew the staging's heartbeat one last time before its commit; fail if gc took it."""
+    heartbeat = _heartbeats.get(staging)
+    if heartbeat is None:
+        return  # not made by `staging_dir` of this process
+    try:
+        heartbeat.verify(f"{store.path}: shard {shard_id!r}")
+    except StagingLostError:
+        discard(staging)
+        raise
 
 
 def stage_copy(src: Path, dst: Path, leave_out: set[str] | frozenset[str] = frozenset()) -> None:
@@ -78,6 +119,7 @@ def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: 
     moves back (see `depthkit.store.store.recover_parked`). A second writer that commits
     the same id first wins; this one gets a `ShardExistsError`.
     """
+    _verify(store, staging, shard_id)
     store.materialize()  # a new store appears with its first shard
     (store.local_path / root).mkdir(exist_ok=True)
     if not (store.local_path / root / "zarr.json").exists():
@@ -86,17 +128,22 @@ def publish(store: Store, staging: Path, shard_id: str, *, replace: bool, root: 
     old: Path | None = None
     if target.exists():
         if not replace:
-            shutil.rmtree(staging, ignore_errors=True)
+            discard(staging)
             raise ShardExistsError(f"{store.path}: shard {shard_id!r} already exists (use --replace)")
         old = staging.parent / park_name(shard_id, root)
         os.rename(target, old)
     try:
-        os.rename(staging, target)  # atomic; fails if another writer got there first
+        os.rename(staging, target)  # atomic; fails if another writer got there first, or gc took it
     except OSError:
         if old is not None:
             os.rename(old, target)
-        shutil.rmtree(staging, ignore_errors=True)
+        taken = not staging.exists()
+        discard(staging)
+        if taken:
+            lost = f"{store.path}: shard {shard_id!r}: its staging was removed before its commit"
+            raise StagingLostError(lost) from None
         raise ShardExistsError(f"{store.path}: shard {shard_id!r} was committed by another writer") from None
+    _release(staging)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
 
@@ -128,20 +175,33 @@ def rewrite_shard(
             stage_copy(store.local_path / root / shard_id, staging, replaced)
             rewrite = ShardRewrite(zarr.open_group(str(staging), mode="r+"), dict(shard.attrs))
             yield rewrite
+            rewrite.attrs = with_digests(rewrite.attrs, rewrite.group, root, shard_id, replaced, whole=True)
             rewrite.group.attrs[fmt.ATTRS_KEY] = rewrite.attrs
         except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)
+            discard(staging)
             raise
         publish(store, staging, shard_id, replace=True, root=root)
         return
     zs = store.group.store
-    lease = take_lease(store, root, shard_id, purpose)  # first: while it is held no one swaps the shard
+    heartbeat = start_heartbeat(store, lease_path(root, shard_id), purpose)  # before the lease: gc sees it live
+    try:
+        lease = take_lease(store, root, shard_id, purpose)  # first: while it is held no one swaps the shard
+    except BaseException:
+        heartbeat.release()
+        raise
     try:
         shard = store.shard(shard_id, root)
         rewrite = ShardRewrite(zarr.open_group(zs, path=lease, mode="r+"), dict(shard.attrs))
         yield rewrite
+        heartbeat.verify(f"{store.path}: {root}/{shard_id}")
+        rewrite.attrs = with_digests(rewrite.attrs, rewrite.group, root, shard_id, replaced, whole=False)
         mark_ready(zs, lease, root, shard_id, rewrite.attrs, sorted(replaced))
     except BaseException:
-        delete_under(zs, lease)
+        if not heartbeat.lost:  # a lease gc took is gc's to remove
+            delete_under(zs, lease)
+        heartbeat.release()
         raise
-    apply_lease(store, lease)
+    try:
+        apply_lease(store, lease)
+    finally:
+        heartbeat.release()

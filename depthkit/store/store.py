@@ -7,6 +7,7 @@ shards; writers build shards with `ShardWriter` (see ``writer.py``).
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shutil
 import uuid
@@ -23,12 +24,14 @@ import zarr
 from zarr.core.sync import sync
 
 from depthkit import __version__
-from depthkit.errors import StoreError, StoreNotFoundError
+from depthkit.errors import CorruptDataError, StoreError, StoreNotFoundError
 from depthkit.geometry import Intrinsics
 from depthkit.store import format as fmt
-from depthkit.store.blocks import EncodedBlock, read_block, read_encoded_block, read_frames
+from depthkit.store.blocks import EncodedBlock, read_encoded_block, read_frames
 from depthkit.store.commit import Unfinished, create_group, ensure_group, remove_group, unfinished
+from depthkit.store.digests import place, verify_blocks
 from depthkit.store.location import Location, parse_location, zarr_store
+from depthkit.store.members import child_names, native_dtype, open_member, shape_problem
 from depthkit.store.metadata import ShardAttrs, StoreMeta, folder_bytes, meta_from_attrs, require_local_root
 from depthkit.store.parking import Parked, park_name, parked_shards, recover_parked, stale_staging
 from depthkit.store.schema import validate
@@ -77,6 +80,18 @@ class Shard(ShardAttrs):
         attrs = dict(_depthkit_attrs(group))
         validate(attrs, "store.schema.json", "shard", f"{store.path}/{root}/{shard_id}")
         self.attrs: dict[str, Any] = attrs
+        self._opened: dict[str, zarr.Array] = {}  # arrays checked against the attributes
+        self._verified: set[tuple[str, int]] = set()  # (array, block) whose digest matched
+
+    @property
+    def digests(self) -> dict[str, list[str]]:
+        """Per array path, the digest of each block recorded at commit (see `depthkit.store.digests`)."""
+        return cast(dict[str, list[str]], self.attrs.get(fmt.DIGESTS, {}))
+
+    @property
+    def label(self) -> str:
+        """How errors name the shard: store path, root and id."""
+        return f"{self.store.path}/{self.root}/{self.id}"
 
     def __repr__(self) -> str:
         return f"Shard({self.id!r}, kind={self.kind!r}, n_frames={self.n_frames})"
@@ -94,24 +109,99 @@ class Shard(ShardAttrs):
         return dict(self.attrs.get("extra", {}))
 
     def has(self, name: str) -> bool:
-        return name in self._array_names
+        """Whether the shard holds array `name`, or its digests say it should (then reading it fails)."""
+        return name in self._array_names or name in self.digests
+
+    @cached_property
+    def _members(self) -> dict[str, zarr.Array | zarr.Group]:
+        found = {}
+        for name in child_names(self._group):
+            member = open_member(self._group, name, self.label)
+            if member is not None:
+                found[name] = member
+        return found
 
     @cached_property
     def _array_names(self) -> frozenset[str]:
-        return frozenset(self._group.array_keys())
+        return frozenset(name for name, m in self._members.items() if isinstance(m, zarr.Array))
+
+    def stored_arrays(self) -> list[str]:
+        """Paths of every array the shard holds, the objects table's columns as ``objects/<column>``."""
+        names = []
+        for name, member in self._members.items():
+            if isinstance(member, zarr.Array):
+                names.append(name)
+                continue
+            for column in child_names(member):
+                if isinstance(open_member(member, column, self.where(name)), zarr.Array):
+                    names.append(f"{name}/{column}")
+        return sorted(names)
 
     @property
     def array_names(self) -> frozenset[str]:
         """Names of the shard's arrays (the objects table's columns are under ``objects/``)."""
         return self._array_names
 
-    def array(self, name: str) -> zarr.Array:
-        """The lazily opened zarr array `name` (``depth``, ``valid``, ...)."""
-        if not self.has(name):
-            raise StoreError(f"{self.store.path}/{self.root}/{self.id}: has no array {name!r}")
-        arr = self._group[name]
+    def array(self, name: str, *, checked: bool = True) -> zarr.Array:
+        """The lazily opened zarr array `name` (``depth``, ``valid``, ...).
+
+        Checked (the default), its dtype and shape must be what the format and the shard's
+        ``n_frames`` say, else a `StoreError` naming the shard: a reader never gets frames
+        beyond the arrays, silently fewer, or one array's bytes read as another's.
+        """
+        opened = self._opened.get(name)
+        if opened is not None:
+            return opened
+        if name not in self._array_names:
+            if name in self.digests:
+                raise CorruptDataError(f"{self.label}: array {name} is missing (its digests are recorded)")
+            raise StoreError(f"{self.label}: has no array {name!r}")
+        arr = self._members[name]
         assert isinstance(arr, zarr.Array)
+        if not checked:
+            return arr
+        problem = shape_problem(name, arr, self.n_frames, self.store.meta.height, self.store.meta.width)
+        if problem is not None:
+            raise StoreError(f"{self.label}: {problem}; 'depthkit check' lists all problems")
+        self._opened[name] = arr
         return arr
+
+    def verify(self, name: str, blocks: Sequence[int] | None = None) -> None:
+        """Check the digests of `blocks` (default: all) of array `name`, each block once per shard object.
+
+        A `CorruptDataError` names shard and array where a file was swapped, replaced or deleted.
+        """
+        expected = self.digests.get(name)
+        if expected is None:
+            raise CorruptDataError(f"{self.where(name)}: has no digest (added to the shard after its commit?)")
+        arr = self.array(name, checked=False) if "/" not in name else self._column(name)
+        todo = [b for b in (range(len(expected)) if blocks is None else blocks) if (name, b) not in self._verified]
+        if todo:
+            verify_blocks(arr, place(self.root, self.id, name), self.where(name), expected, todo)
+            self._verified.update((name, b) for b in todo)
+
+    def _column(self, path: str) -> zarr.Array:
+        group, _, column = path.partition("/")
+        table = self._members.get(group)
+        member = open_member(table, column, self.where(group)) if isinstance(table, zarr.Group) else None
+        if not isinstance(member, zarr.Array):
+            raise CorruptDataError(f"{self.where(path)}: is missing (its digests are recorded)")
+        return member
+
+    def _blocks(self, name: str, start: int, stop: int) -> list[int] | None:
+        arr = self.array(name)
+        if arr.shards is None or stop <= start:
+            return None if stop > start else []
+        return list(range(start // arr.shards[0], (stop - 1) // arr.shards[0] + 1))
+
+    def _digest(self, name: str, block: int) -> tuple[str, str] | None:
+        """(place, expected digest) of one block, for a reader that fetches the block whole."""
+        expected = self.digests.get(name)
+        if expected is None:
+            raise CorruptDataError(f"{self.where(name)}: has no digest (added to the shard after its commit?)")
+        if (name, block) in self._verified or block >= len(expected):
+            return None
+        return place(self.root, self.id, name), expected[block]
 
     def where(self, name: str) -> str:
         """How errors name array `name` of this shard: store path, shard and array."""
@@ -120,15 +210,22 @@ class Shard(ShardAttrs):
     def read(self, names: Sequence[str], start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
         """Frames [start, stop) of the named arrays; whole zarr shards are read at once."""
         stop = self.n_frames if stop is None else stop
-        return {name: read_frames(self.array(name), start, stop, self.where(name)) for name in names}
+        out = {name: read_frames(self.array(name), start, stop, self.where(name)) for name in names}
+        for name in names:  # after the read, so that damaged bytes are named by their frame first
+            self.verify(name, self._blocks(name, start, stop))
+        return out
 
     def read_block(self, names: Sequence[str], block: int) -> dict[str, np.ndarray]:
         """Frames of zarr shard `block` (frames 64*block ... at most 64*block+63), read whole."""
-        return {name: read_block(self.array(name), block, self.where(name)) for name in names}
+        return {name: self.read_encoded_block([name], block)[name].decode_all() for name in names}
 
     def read_encoded_block(self, names: Sequence[str], block: int) -> dict[str, EncodedBlock]:
         """Zarr shard `block` of the named arrays, frames still compressed (see `EncodedBlock`)."""
-        return {name: read_encoded_block(self.array(name), block, self.where(name)) for name in names}
+        out = {}
+        for name in names:
+            out[name] = read_encoded_block(self.array(name), block, self.where(name), self._digest(name, block))
+            self._verified.add((name, block))
+        return out
 
     @property
     def n_blocks(self) -> int:
@@ -139,21 +236,30 @@ class Shard(ShardAttrs):
         raw = self.read(["depth"], start, stop)["depth"]
         return raw.astype(np.float32) * np.float32(self.store.meta.depth_unit_m)
 
-    def objects(self) -> dict[str, np.ndarray]:
-        """The per-(frame, instance) table as columns."""
-        if "objects" not in set(self._group.group_keys()):
+    def objects(self, *, verify: bool = True) -> dict[str, np.ndarray]:
+        """The per-(frame, instance) table as columns, their digests checked unless `verify` is False."""
+        if not isinstance(self._members.get("objects"), zarr.Group):
+            if any(name.startswith("objects/") for name in self.digests):
+                raise CorruptDataError(f"{self.where('objects')}: is missing (its digests are recorded)")
             return {c: np.zeros(0, dtype=object if t == "str" else t) for c, t in fmt.OBJECT_COLUMNS.items()}
-        table = self._group["objects"]
-        assert isinstance(table, zarr.Group)
         out: dict[str, np.ndarray] = {}
-        for column in fmt.OBJECT_COLUMNS:
-            arr = table[column]
-            assert isinstance(arr, zarr.Array)
+        rows = set()
+        for column, kind in fmt.OBJECT_COLUMNS.items():
+            arr = self._column(f"objects/{column}")
+            if arr.ndim != 1 or (kind != "str" and native_dtype(arr) != np.dtype(kind)):
+                raise StoreError(
+                    f"{self.where('objects/' + column)}: is {native_dtype(arr)} {arr.shape}, expected 1-d {kind}"
+                )
+            rows.add(arr.shape[0])
+            if verify:
+                self.verify(f"objects/{column}")
             out[column] = (
                 read_frames(arr, 0, arr.shape[0], self.where(f"objects/{column}"))
                 if arr.shape[0]
                 else np.zeros(0, dtype=arr.dtype)
             )
+        if len(rows) > 1:
+            raise StoreError(f"{self.where('objects')}: columns differ in length ({sorted(rows)} rows)")
         return out
 
     def labeled_frames(self) -> int:
@@ -280,6 +386,8 @@ class Store:
                 grp = zarr.open_group(self.group.store, path=root, mode="r")
             except (FileNotFoundError, zarr.errors.GroupNotFoundError):
                 return None
+            except (ValueError, TypeError) as exc:
+                raise StoreError(f"{self.path}/{root}/zarr.json: not valid zarr metadata ({exc})") from None
         return grp
 
     def shard_ids(self, root: str = fmt.SHARDS) -> list[str]:
@@ -290,19 +398,17 @@ class Store:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             ids = []
-            for name, member in grp.groups():
-                if _depthkit_attrs(member).get("complete") is True:
+            for name in child_names(grp):
+                member = open_member(grp, name, f"{self.path}/{root}")
+                if isinstance(member, zarr.Group) and _depthkit_attrs(member).get("complete") is True:
                     ids.append(name)
         return sorted(ids)
 
     def shard(self, shard_id: str, root: str = fmt.SHARDS) -> Shard:
         grp = self._shards_group(root)
-        try:
-            if grp is None:
-                raise KeyError(shard_id)
-            member = grp[shard_id]
-        except KeyError:
-            raise StoreError(f"{self.path}: no {root[:-1]} {shard_id!r}") from None
+        member = None if grp is None or not shard_id else open_member(grp, shard_id, f"{self.path}/{root}")
+        if member is None:
+            raise StoreError(f"{self.path}: no {root[:-1]} {shard_id!r}")
         if not isinstance(member, zarr.Group) or _depthkit_attrs(member).get("complete") is not True:
             raise StoreError(f"{self.path}: no committed {root[:-1]} {shard_id!r}")
         return Shard(self, shard_id, member, root)
@@ -394,6 +500,9 @@ def open_store(
     return Store(spath, group, meta, mode, location=location)
 
 
+_MAX_SIDE = 8192  # pixels: what schemas/store.schema.json allows a store's height and width
+
+
 def create_store(
     path: str | os.PathLike[str] | Location,
     *,
@@ -407,11 +516,13 @@ def create_store(
     """Create a new store, or open an existing one when `exist_ok` (its geometry wins)."""
     location = parse_location(path, storage_options)
     spath = str(path) if location.is_local and not isinstance(path, Location) else location.url
-    if height < 1 or width < 1:
-        raise StoreError(f"{spath}: height and width must be positive, got {height}x{width}")
-    if depth_unit_m <= 0 or max_depth_m <= 0:
-        raise StoreError(f"{spath}: depth unit and max depth must be positive")
-    if max_depth_m / depth_unit_m > np.iinfo(np.uint16).max:
+    if not (1 <= height <= _MAX_SIDE and 1 <= width <= _MAX_SIDE):
+        raise StoreError(f"{spath}: height and width must be 1 to {_MAX_SIDE} pixels, got {height}x{width}")
+    if not (0 < depth_unit_m < math.inf and 0 < max_depth_m < math.inf):  # NaN fails both
+        raise StoreError(
+            f"{spath}: depth unit and max depth must be positive finite metres, got {depth_unit_m} and {max_depth_m}"
+        )
+    if not 1 <= max_depth_m / depth_unit_m <= np.iinfo(np.uint16).max:
         raise StoreError(f"{spath}: max depth {max_depth_m} m does not fit uint16 at {depth_unit_m} m units")
     if _is_local(spath) and (_local_path(spath) / "zarr.json").is_file():
         if exist_ok:

@@ -1,6 +1,8 @@
 """What is in a store: shards, frames per source kind, labels, size and compression.
 
-`summarize` reads any store through the few facts it needs, so a store opened through
+Frame shards, and a store of collision episodes (``depthkit episodes collect``): episode
+shards with their episodes and steps, the CPN's datapoint sets, and which shards hold seVAE
+latents. `summarize` reads any store through the few facts it needs, so a store opened through
 zarr (`open_store`) and a local one read from its metadata files alone
 (`depthkit.store.metadata`) give the same summary; `summarize_store` picks the fast reader
 where it can, and imports neither zarr nor numpy then.
@@ -13,7 +15,7 @@ from math import prod
 from typing import Any, Protocol
 
 from depthkit.store import format as fmt
-from depthkit.store.metadata import StoreMeta
+from depthkit.store.metadata import LocalStoreMeta, StoreMeta
 from depthkit.store.parking import Parked
 
 __all__ = ["summarize", "summarize_store"]
@@ -30,6 +32,8 @@ class _Shard(Protocol):
     def sequence(self) -> str: ...
     @property
     def n_frames(self) -> int: ...
+    @property
+    def attrs(self) -> dict[str, Any]: ...
     def labeled_frames(self) -> int: ...
     def nbytes_stored(self) -> int: ...
     def has(self, name: str) -> bool: ...
@@ -45,9 +49,54 @@ class _Store(Protocol):
     @property
     def meta(self) -> StoreMeta: ...
     def shards(self) -> Iterable[_Shard]: ...
+    def shard_ids(self, root: str = ...) -> list[str]: ...
+    def shard(self, shard_id: str, root: str = ...) -> _Shard: ...
     def stale_staging(self) -> list[str]: ...
     def unfinished(self) -> Sequence[_Unfinished]: ...
     def parked(self) -> list[Parked]: ...
+
+
+def _raw_bytes(store: _Store, shard: _Shard) -> int:
+    """The bytes of a shard's frame arrays and timestamps uncompressed."""
+    per_frame = sum(
+        prod((store.meta.height, store.meta.width, *trailing)) * _ITEMSIZE[dtype]
+        for name, (dtype, trailing) in fmt.FRAME_ARRAYS.items()
+        if shard.has(name)
+    )
+    return shard.n_frames * (per_frame + 8)
+
+
+def _datapoint_sets(store: _Store) -> dict[str, int]:
+    """Name -> datapoints of the CPN's datapoint sets (those being swapped in left out)."""
+    if isinstance(store, LocalStoreMeta):
+        return store.datapoint_sets()
+    import zarr  # a store opened through zarr
+
+    opened: Any = store  # a `Store`: its zarr group, which the metadata reader has not
+    try:
+        sets = zarr.open_group(opened.group.store, path=fmt.DATAPOINTS, mode="r")
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError):
+        return {}
+    out = {}
+    for name, member in sets.groups():
+        attrs = member.attrs.get(fmt.ATTRS_KEY, {})
+        if isinstance(attrs, dict) and attrs.get("complete") is not False:
+            out[name] = int(attrs.get("n", 0))
+    return dict(sorted(out.items()))
+
+
+def _episodes(store: _Store) -> dict[str, Any]:
+    """Episode shards, their episodes, steps (one frame each), bytes, and those with latents."""
+    shards = [store.shard(sid, fmt.EPISODES) for sid in store.shard_ids(fmt.EPISODES)]
+    lengths = [n for shard in shards for n in shard.attrs.get("extra", {}).get("episodes", {}).get("lengths", [])]
+    return {
+        "shards": len(shards),
+        "episodes": len(lengths),
+        "steps": sum(shard.n_frames for shard in shards),
+        "with_latents": sum(shard.has(fmt.LATENT_MU) for shard in shards),
+        "bytes": sum(shard.nbytes_stored() for shard in shards),
+        "raw_bytes": sum(_raw_bytes(store, shard) for shard in shards),
+    }
 
 
 def summarize(store: _Store) -> dict[str, Any]:
@@ -56,6 +105,7 @@ def summarize(store: _Store) -> dict[str, Any]:
     shards = []
     stored = 0
     raw = 0
+    with_latents = 0
     for shard in store.shards():
         n = shard.n_frames
         labeled = shard.labeled_frames()
@@ -65,12 +115,8 @@ def summarize(store: _Store) -> dict[str, Any]:
         k["labeled_frames"] += labeled
         size = shard.nbytes_stored()
         stored += size
-        per_frame = sum(
-            prod((store.meta.height, store.meta.width, *trailing)) * _ITEMSIZE[dtype]
-            for name, (dtype, trailing) in fmt.FRAME_ARRAYS.items()
-            if shard.has(name)
-        )
-        raw += n * (per_frame + 8)
+        raw += _raw_bytes(store, shard)
+        with_latents += shard.has(fmt.LATENT_MU)
         shards.append(
             {
                 "id": shard.id,
@@ -82,6 +128,9 @@ def summarize(store: _Store) -> dict[str, Any]:
             }
         )
     frames = sum(k["frames"] for k in kinds.values())
+    episodes = _episodes(store)
+    stored += episodes.pop("bytes")
+    raw += episodes.pop("raw_bytes")
     return {
         "path": store.path,
         "format": fmt.FORMAT,
@@ -94,6 +143,9 @@ def summarize(store: _Store) -> dict[str, Any]:
         "frames": frames,
         "labeled_frames": sum(k["labeled_frames"] for k in kinds.values()),
         "kinds": kinds,
+        "shards_with_latents": with_latents,
+        "episodes": episodes,
+        "datapoint_sets": _datapoint_sets(store),
         "bytes_on_disk": stored,
         "compression_ratio": round(raw / stored, 2) if stored else None,
         "stale_staging": store.stale_staging(),

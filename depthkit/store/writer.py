@@ -3,15 +3,15 @@
 A writer owns its whole shard: it builds it in ``.staging/`` under a unique name, filling
 whole zarr shards of 64 frames at a time (zarr corrupts data silently when two writers
 touch one shard file), and commits it by one ``rename`` into ``shards/``. A killed writer
-leaves only an invisible staging folder. The shard's attributes, with ``complete: true``,
-are written last, which is how object stores, without an atomic rename, commit: there the
+leaves only an invisible staging folder. The shard's attributes, with ``complete: true``
+and the digests that bind every file to its place (`depthkit.store.digests`), are written
+last, which is how object stores, without an atomic rename, commit: there the
 writer claims the shard's name first and builds it in place (``--replace``: in the shard's
 rewrite lease), as `depthkit.store.commit` describes.
 """
 
 from __future__ import annotations
 
-import shutil
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,8 +37,10 @@ from depthkit.store.commit import (
     mark_ready,
     take_lease,
 )
+from depthkit.store.digests import shard_digests
+from depthkit.store.heartbeat import Heartbeat, start_heartbeat
 from depthkit.store.schema import validate
-from depthkit.store.staging import publish, staging_dir
+from depthkit.store.staging import discard, heartbeat_of, publish, staging_dir
 from depthkit.store.store import Store, utc_now
 
 __all__ = ["CHECKSUMMED", "FRAME_CODEC", "ShardWriter", "Source", "quantize_depth", "write_objects"]
@@ -159,13 +161,14 @@ class ShardWriter:
         self._pending: list[Future[None]] = []
         self._arrays: dict[str, zarr.Array] = {}
         self._closed = False
+        self._heartbeats: list[Heartbeat] = []  # object stores; a local staging folder's is `staging_dir`'s
         if store.is_local:
             # never parents: a store removed meanwhile must not come back half made
             self._staging_path: Path | None = staging_dir(store, shard_id, "write", create_store_dirs=False)
             try:
                 self._group = zarr.open_group(str(self._staging_path), mode="w-")
             except BaseException:  # a full disk, say: the folder zarr made is ours to remove
-                shutil.rmtree(self._staging_path, ignore_errors=True)
+                discard(self._staging_path)
                 self._pool.shutdown(wait=False)
                 raise
         else:  # no atomic rename: claim the name, build in place, the "complete" marker comes last
@@ -176,16 +179,29 @@ class ShardWriter:
     def _claim(self, store: Store, root: str, shard_id: str, replace: bool) -> str:
         """On an object store: the group this writer builds in, claimed before any data is written."""
         zs = store.group.store
+        held = lease_path(root, shard_id) if replace else f"{root}/{shard_id}"
         try:
+            self._heartbeats.append(start_heartbeat(store, held, "write"))  # first: gc sees the claim live
             ensure_group(zs, root)
             if replace:
                 return take_lease(store, root, shard_id, "replace")
-            if not claim_shard(zs, f"{root}/{shard_id}", "write"):
+            if not claim_shard(zs, held, "write"):
                 raise ShardExistsError(f"{store.path}: shard {shard_id!r} is already there, committed or being written")
         except BaseException:
             self._pool.shutdown(wait=False)
+            self._release()
             raise
-        return f"{root}/{shard_id}"
+        return held
+
+    def _verify(self) -> None:
+        """Every heartbeat still this writer's (renewed now): before each block and the commit."""
+        local = [] if self._staging_path is None else [heartbeat_of(self._staging_path)]
+        for heartbeat in self._heartbeats + [h for h in local if h is not None]:
+            heartbeat.verify(f"{self.store.path}: shard {self.shard_id!r}")
+
+    def _release(self) -> None:
+        for heartbeat in self._heartbeats:
+            heartbeat.release()
 
     # -- appending ----------------------------------------------------------------------
     @property
@@ -299,6 +315,7 @@ class ShardWriter:
             self._pending.remove(f)
 
     def _write_block(self, start: int, stop: int, blocks: dict[str, np.ndarray]) -> None:
+        self._verify()  # a writer frozen while gc took its staging writes nothing more
         h, w = self._hw
         for name, block in blocks.items():
             arr = self._arrays.get(name)
@@ -330,6 +347,7 @@ class ShardWriter:
         self._pool.shutdown(wait=True)
         for f in self._pending:
             f.result()
+        self._verify()
         ts = self._group.create_array(
             "timestamp_ns", shape=(self._n,), dtype="int64", chunks=(max(self._n, 1),), compressors=CHECKSUMMED
         )
@@ -343,6 +361,7 @@ class ShardWriter:
         write_objects(self._group, vars(self._objects))
         self._attrs["n_frames"] = self._n
         self._attrs["labeled"] = any(self._objects.thin)
+        self._attrs[fmt.DIGESTS] = shard_digests(self._group, self.root, self.shard_id)  # bind files to places
         validate(self._attrs, "store.schema.json", "shard", f"{self.store.path}/{self.root}/{self.shard_id}")
         if self._staging_path is None:
             self._commit_in_place()
@@ -362,18 +381,25 @@ class ShardWriter:
         target = f"{self.root}/{self.shard_id}"
         try:
             if self._prefix == target:  # claimed at the start: nothing else can be there
+                self._verify()
                 self._group.attrs[fmt.ATTRS_KEY] = self._attrs  # the commit marker comes last
                 self._closed = True
+                self._release()
                 return
+            held = lease_path(self.root, self.shard_id) if self.replace else target
+            if all(h.held != held for h in self._heartbeats):  # an id or replace decided late
+                self._heartbeats.append(start_heartbeat(self.store, held, "write"))
             if not self.replace:
                 if not claim_shard(zs, target, "write"):
                     raise ShardExistsError(
                         f"{self.store.path}: shard {self.shard_id!r} was committed by another writer"
                     )
                 copy_under(zs, self._prefix, target)
+                self._verify()
                 zarr.open_group(zs, path=target, mode="r+").attrs[fmt.ATTRS_KEY] = self._attrs
                 delete_under(zs, self._prefix)
                 self._closed = True
+                self._release()
                 return
             lease = lease_path(self.root, self.shard_id)
             if self._prefix != lease:
@@ -381,12 +407,15 @@ class ShardWriter:
                 copy_under(zs, self._prefix, lease)
                 delete_under(zs, self._prefix)
                 self._prefix = lease
+            self._verify()
             mark_ready(zs, lease, self.root, self.shard_id, self._attrs, None)
             self._closed = True  # from here the rewrite is finished by this writer or by 'depthkit gc'
             apply_lease(self.store, lease)
+            self._release()
         except BaseException:
             if not self._closed:
                 self.abort()
+            self._release()
             raise
 
     def abort(self) -> None:
@@ -396,9 +425,10 @@ class ShardWriter:
         self._closed = True
         self._pool.shutdown(wait=True, cancel_futures=True)
         if self._staging_path is not None:
-            shutil.rmtree(self._staging_path, ignore_errors=True)
-        else:  # only what this writer claimed: never a shard another writer commits
+            discard(self._staging_path)
+        elif not any(h.lost for h in self._heartbeats):  # only what this writer still holds
             delete_under(self.store.group.store, self._prefix)
+        self._release()
 
     def __enter__(self) -> ShardWriter:
         return self

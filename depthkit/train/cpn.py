@@ -31,10 +31,11 @@ import numpy as np
 import torch
 
 from depthkit.episodes.build import load_datapoints
+from depthkit.errors import InputError
 from depthkit.models.checkpoint import load_checkpoint, save_checkpoint
 from depthkit.models.cpn import CPNConfig, cpn_loss
 from depthkit.models.input import depth_to_input
-from depthkit.models.latents import EPISODE_LATENT_ARRAYS, ensure_episode_latents
+from depthkit.models.latents import EPISODE_LATENT_ARRAYS, ensure_episode_latents, latents_precision
 from depthkit.models.load import make_cpn
 from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
 from depthkit.models.sevae import parse_size
@@ -43,8 +44,9 @@ from depthkit.store import format as fmt
 from depthkit.store import open_store
 from depthkit.store.schema import validate
 from depthkit.train.curves import save_line_chart
-from depthkit.train.distributed import Ranks, process_group
+from depthkit.train.distributed import MAX_LR, Ranks, process_group
 from depthkit.train.errors import TrainingError
+from depthkit.train.schedule import check_schedule, lr_at, set_lr
 
 __all__ = [
     "CPNTrainConfig",
@@ -73,8 +75,20 @@ class CPNTrainConfig:
     size: str | None = None  # end-to-end input size, e.g. "135x240"; default the store's
     blind: bool = False  # ablation: the latent input is zeros, so only state and actions inform it
     precision: str = "auto"  # auto | fp32 | bf16 autocast (loss, optimiser and checkpoints fp32)
+    lr_schedule: str = "constant"  # constant | cosine (to 0 at the last epoch), after `warmup` steps
+    warmup: int = 0  # optimiser steps of linear warm-up
     # how an object-store `store` is reached: never written to config.json or checkpoints
     storage_options: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # `not 0 < x`, not `x <= 0`: NaN fails it too; beyond float32 torch's Adam cannot take it
+        if not 0 < self.lr <= MAX_LR:
+            raise InputError(f"--lr must be positive and at most {MAX_LR:g}, got {self.lr}")
+        if not 0 < self.val < 1:
+            raise InputError(f"--val must be between 0 and 1, got {self.val}")
+        if self.epochs < 1 or self.batch < 1:
+            raise InputError(f"--epochs and --batch must be at least 1, got {self.epochs} and {self.batch}")
+        check_schedule(self.lr_schedule, self.warmup)
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
@@ -288,6 +302,7 @@ def _train(config: CPNTrainConfig, say: Callable[[str], None], ranks: Ranks) -> 
     if not config.resume and ((run / "last.pt").exists() or (run / "config.json").exists()):
         raise TrainingError(f"{run}: already holds a run; pass --resume to continue it or choose a new --out")
     size: tuple[int, int] | None = None
+    latent_precision: str | None = None  # the precision the episode latents were encoded with
     if config.blind and (config.end_to_end or config.vae):
         raise TrainingError(f"{run}: --blind trains on state and actions only: give neither --vae nor --end-to-end")
     if config.end_to_end:
@@ -305,6 +320,8 @@ def _train(config: CPNTrainConfig, say: Callable[[str], None], ranks: Ranks) -> 
         ranks.barrier()  # the latents are in the store before any rank reads them
         arrays = latent_datapoints(config.store, config.datapoints, config.vae, config.storage_options, encode=False)
         model_config = CPNConfig(latent=arrays["latent"].shape[1]).to_dict()
+        if config.vae:
+            latent_precision = latents_precision(open_store(config.store, storage_options=config.storage_options))
     is_val = validation_mask(arrays["episode_key"], config.val, config.seed)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     if len(train_idx) == 0:
@@ -341,7 +358,10 @@ def _train(config: CPNTrainConfig, say: Callable[[str], None], ranks: Ranks) -> 
             gen = torch.Generator().manual_seed(config.seed * 1000 + epoch)
             order = train_idx[torch.randperm(len(train_idx), generator=gen).numpy()]
             total, count = 0.0, 0.0
+            steps = math.ceil(len(order) / config.batch)
             for k in range(0, len(order), config.batch):
+                step = epoch * steps + k // config.batch
+                set_lr(opt, lr_at(step, config.epochs * steps, config.lr, config.lr_schedule, config.warmup))
                 mine, weight = ranks.share(order[k : k + config.batch])  # all of it on one rank
                 b = torch.from_numpy(mine)
                 loss = cpn_loss(_forward(net, inputs, data, b, precision, device), data["labels"][b].to(device))
@@ -357,6 +377,11 @@ def _train(config: CPNTrainConfig, say: Callable[[str], None], ranks: Ranks) -> 
                     count += len(b)
             total, count = ranks.sum([total, count])
             row: dict[str, float] = {"epoch": epoch + 1, "train_bce": total / count}
+            if not ranks.finite_weights(model):  # every rank, before rank 0 writes the checkpoint
+                raise TrainingError(
+                    f"{run}: the weights became non-finite in epoch {epoch + 1}; the last good checkpoint is {last}. "
+                    "Try a lower --lr."
+                )
             if not ranks.is_main:  # rank 0 validates and writes; the others go on to the next epoch
                 metrics.append(row)
                 continue
@@ -376,7 +401,8 @@ def _train(config: CPNTrainConfig, say: Callable[[str], None], ranks: Ranks) -> 
                     {k: per[k] for k in ("bce", "precision", "recall", "f1", "auc")},
                     x=list(range(1, labels.shape[1] + 1)),
                     xlabel="horizon step",
-                    title=f"validation per step, epoch {epoch + 1}",
+                    ylabel="value",
+                    title=f"CPN validation metrics per horizon step, epoch {epoch + 1}",
                 )
                 (run / "val_steps.json").write_text(json.dumps(per))
             metrics.append(row)
@@ -387,6 +413,7 @@ def _train(config: CPNTrainConfig, say: Callable[[str], None], ranks: Ranks) -> 
                 "end_to_end": config.end_to_end,
                 "blind": config.blind,
                 "input_size": list(size) if size else None,
+                "latent_precision": latent_precision,  # what flights encode with (`eval nav`)
                 "model": model.state_dict(),
                 "optimizer": opt.state_dict(),
                 "metrics": metrics,
@@ -418,4 +445,5 @@ def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:
         w.writeheader()
         w.writerows(metrics)
     series = {k: [m.get(k, math.nan) for m in metrics] for k in ("train_bce", "val_bce", "base_rate_bce")}
-    save_line_chart(run / "loss.png", series, x=[m["epoch"] for m in metrics], title="CPN binary cross-entropy")
+    epochs = [m["epoch"] for m in metrics]
+    save_line_chart(run / "loss.png", series, x=epochs, title="CPN binary cross-entropy", ylabel="BCE")

@@ -1,81 +1,100 @@
-"""Line charts drawn with OpenCV (loss curves), no plotting library needed."""
+"""Line charts (loss curves, validation metrics per horizon step) drawn with matplotlib.
+
+Axes carry their labels, the legend sits outside the data (right of the axes) so that no
+curve hides under it, and the PNG's metadata says what the chart is (`depthkit.figures`).
+"""
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
-from depthkit.viz import save_png
+from depthkit.figures import FONT_SIZE, new_figure, save_figure
 
-__all__ = ["line_chart", "save_line_chart"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
+__all__ = ["line_chart", "line_figure", "save_line_chart"]
+
+CHART_SIZE = (400, 720)  # (height, width) in pixels
 
 
-def _fmt(v: float) -> str:
-    return f"{v:.3g}"
-
-
-def line_chart(
+def line_figure(
     series: Mapping[str, Sequence[float]],
     *,
     x: Sequence[float] | None = None,
     title: str = "",
     xlabel: str = "epoch",
-    size: tuple[int, int] = (360, 560),
+    ylabel: str = "",
+    size: tuple[int, int] = CHART_SIZE,
     log_y: bool = False,
-) -> np.ndarray:
-    """An RGB image with one line per series (NaNs skipped), axes with min/max ticks and a legend."""
+) -> Figure:
+    """One line per series over `x` (default 1, 2, ...); NaNs (and with `log_y` values <= 0)
+    are skipped and the points either side joined, so a metric measured every few epochs
+    still draws as a line."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
     h, w = size
-    img = np.full((h, w, 3), 255, np.uint8)
-    left, right, top, bottom = 70, 20, 30, 40
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    cv2.putText(img, title, (left, 20), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    fig = new_figure(w, h)
+    ax = fig.add_subplot()
     n = max((len(v) for v in series.values()), default=0)
     xs = list(x) if x is not None else list(range(1, n + 1))
-
-    def tf(v: float) -> float:
-        return math.log10(v) if log_y else v
-
-    values = [tf(v) for vs in series.values() for v in vs if math.isfinite(v) and (v > 0 or not log_y)]
-    cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
-    if not values or not xs:
-        return img
-    lo, hi = min(values), max(values)
-    if hi - lo < 1e-12:
-        lo, hi = lo - 0.5, hi + 0.5
-    x0, x1 = min(xs), max(xs)
-    if x1 == x0:
-        x0, x1 = x0 - 0.5, x1 + 0.5
-
-    def px(xv: float, yv: float) -> tuple[int, int]:
-        u = left + (xv - x0) / (x1 - x0) * (w - left - right)
-        v = h - bottom - (yv - lo) / (hi - lo) * (h - top - bottom)
-        return round(u), round(v)
-
-    for label, yv in ((lo, lo), (hi, hi)):
-        shown = 10**label if log_y else label
-        cv2.putText(img, _fmt(shown), (4, px(x0, yv)[1] + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, _fmt(x0), (left - 5, h - bottom + 15), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, _fmt(x1), (w - right - 25, h - bottom + 15), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, xlabel, (w // 2 - 20, h - 10), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    for k, (name, vs) in enumerate(series.items()):
-        colour = _COLOURS[k % len(_COLOURS)]
-        pts = [px(xv, tf(v)) for xv, v in zip(xs, vs, strict=False) if math.isfinite(v) and (v > 0 or not log_y)]
-        for a, b in itertools.pairwise(pts):
-            cv2.line(img, a, b, colour, 2, cv2.LINE_AA)
-        for p in pts:
-            cv2.circle(img, p, 3, colour, -1, cv2.LINE_AA)
-        ly = top + 15 + 16 * k
-        cv2.line(img, (w - right - 130, ly - 4), (w - right - 110, ly - 4), colour, 2)
-        cv2.putText(img, name, (w - right - 105, ly), font, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
-    return img
+    drawn = 0
+    for k, (name, values) in enumerate(series.items()):
+        pts = [
+            (xv, v)
+            for xv, v in zip(xs, values, strict=False)
+            if v is not None and math.isfinite(v) and (v > 0 or not log_y)
+        ]
+        colour = f"C{k % 10}"
+        if pts:
+            px, py = zip(*pts, strict=True)
+            ax.plot(px, py, color=colour, linewidth=2, marker="o", markersize=4, label=name)
+            drawn += 1
+        else:
+            ax.plot([], [], color=colour, linewidth=2, label=f"{name} (no values)")
+    if log_y and drawn:
+        ax.set_yscale("log")
+        plain = FuncFormatter(lambda v, _pos: f"{v:.3g}")
+        ax.yaxis.set_major_formatter(plain)
+        finite = [v for vs in series.values() for v in vs if v is not None and math.isfinite(v) and v > 0]
+        if max(finite) / min(finite) < 10:  # within a decade: label the minor ticks too
+            ax.yaxis.set_minor_formatter(plain)
+    if xs and all(float(v).is_integer() for v in xs):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    if not drawn:
+        ax.text(0.5, 0.5, "no values yet", transform=ax.transAxes, ha="center", va="center", fontsize=FONT_SIZE)
+    ax.set_title(title, fontsize=FONT_SIZE + 2)
+    ax.set_xlabel(xlabel, fontsize=FONT_SIZE)
+    ax.set_ylabel(ylabel + (" (log scale)" if log_y and drawn else ""), fontsize=FONT_SIZE)
+    ax.tick_params(labelsize=FONT_SIZE - 1)
+    ax.grid(True, which="major", alpha=0.3)
+    if series:
+        fig.legend(loc="outside right upper", fontsize=FONT_SIZE - 1, frameon=False)
+    return fig
 
 
-def save_line_chart(path: str | Path, series: Mapping[str, Sequence[float]], **kwargs: object) -> Path:
-    return save_png(path, line_chart(series, **kwargs))  # type: ignore[arg-type]
+def line_chart(series: Mapping[str, Sequence[float]], **kwargs: object) -> np.ndarray:
+    """`line_figure` as an RGB uint8 image of `size` (height, width)."""
+    fig = line_figure(series, **kwargs)  # type: ignore[arg-type]
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # type: ignore[attr-defined]
+
+
+def save_line_chart(
+    path: str | Path,
+    series: Mapping[str, Sequence[float]],
+    *,
+    title: str,
+    description: str = "",
+    xlabel: str = "epoch",
+    **kwargs: object,
+) -> Path:
+    """Write `line_figure` as a PNG whose Title is `title` (Description: which lines, against what)."""
+    text = description or f"line chart: {', '.join(series)} against {xlabel}"
+    fig = line_figure(series, title=title, xlabel=xlabel, **kwargs)  # type: ignore[arg-type]
+    return save_figure(path, fig, title=title, description=text)

@@ -14,6 +14,7 @@ the split: a run's config means the same optimisation at any process count.
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -28,7 +29,10 @@ from torch import nn
 
 from depthkit.errors import InputError
 
-__all__ = ["Ranks", "is_main_process", "process_group", "relaunch", "torchrun_argv"]
+# the largest learning rate torch's optimisers take (float32), past which they raise
+MAX_LR = float(np.finfo(np.float32).max)
+
+__all__ = ["MAX_LR", "Ranks", "is_main_process", "process_group", "relaunch", "torchrun_argv"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,14 @@ class Ranks:
         if self.distributed:
             dist.all_reduce(ok, op=dist.ReduceOp.MIN)
         return bool(ok.item() > 0)
+
+    def finite_weights(self, model: nn.Module) -> bool:
+        """Whether every parameter and buffer of `model` is finite on every rank: checked before a
+        checkpoint is written, since a finite loss can still be followed by a step (an absurd lr)
+        that turns the weights to inf or NaN."""
+        tensors = [*model.parameters(), *model.buffers()]
+        ok = all(bool(torch.isfinite(t).all()) for t in tensors if t.is_floating_point())
+        return self.all_finite(torch.tensor(1.0 if ok else math.nan, device=self.device))
 
     def sum(self, values: list[float]) -> list[float]:
         """Element-wise sums over the ranks (the epoch's loss sums and counts)."""

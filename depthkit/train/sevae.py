@@ -15,6 +15,10 @@ Run directory::
     last.pt              model + optimizer + metrics after the last completed epoch
 
 Images are not mirrored unless ``flip=True`` (the paper trains on them as recorded).
+``weights="image"`` weighs thin pixels as the loader computed them, per image (the paper's
+text); ``"batch"`` pools their count over each (per-process) batch as the authors' code does
+(`depthkit.label.weights.pool_batch_weights`). The rate follows ``lr_schedule`` after
+``warmup`` steps, step by step (`depthkit.train.schedule`); metrics keep each epoch's last.
 ``precision`` ``bf16`` runs the forward pass under bf16 autocast (``auto``: where the
 hardware multiplies bf16 natively); the loss, the parameters, Adam's state and the
 checkpoints stay fp32, and the model runs channels-last in either precision
@@ -46,11 +50,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from depthkit import figures
 from depthkit.data.dataset import StoreDataset
 from depthkit.data.errors import DataError
 from depthkit.data.loader import make_loader
 from depthkit.errors import InputError
-from depthkit.models.checkpoint import load_checkpoint, save_checkpoint
+from depthkit.label.weights import pool_batch_weights
+from depthkit.models.checkpoint import load_checkpoint, load_weights, save_checkpoint
 from depthkit.models.input import batch_to_input
 from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
 from depthkit.models.sevae import SeVAE, SeVAEModelConfig, parse_size, sevae_loss
@@ -59,9 +65,10 @@ from depthkit.store import open_store
 from depthkit.store.schema import validate
 from depthkit.train.cache import Batches, InputCache
 from depthkit.train.curves import save_line_chart
-from depthkit.train.distributed import Ranks, process_group
+from depthkit.train.distributed import MAX_LR, Ranks, process_group
 from depthkit.train.errors import TrainingError
-from depthkit.viz import colorize_depth, colorize_heat, grid, label_tile, outline, save_png
+from depthkit.train.schedule import lr_at, set_lr
+from depthkit.viz import colorize_depth, colorize_heat, grid, label_tile, outline
 
 __all__ = ["SeVAEConfig", "TrainResult", "montage", "resume_config", "train_sevae"]
 
@@ -103,6 +110,10 @@ class SeVAEConfig:
     precision: str = "auto"  # auto | fp32 | bf16 (autocast; loss, optimiser and checkpoints fp32)
     val_every: int = 1  # validate after every N-th epoch and the last (validation costs a share of an epoch)
     cache: bool = False  # hold the training frames in memory at the input size (train/cache.py)
+    weights: str = "image"  # image: nu per image (the paper's text) | batch: pooled over the batch (its code)
+    lr_schedule: str = "constant"  # constant | cosine (to 0 at the last epoch), after `warmup` steps
+    warmup: int = 0  # optimiser steps of linear warm-up
+    proposals: bool = False  # proposals weigh as thin labels on frames without ground truth
     # how an object-store `store` is reached (endpoint, credentials): given again on --resume,
     # never written to config.json or checkpoints
     storage_options: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -116,7 +127,7 @@ class SeVAEConfig:
         """What builds this run's model (the size resolved)."""
         if self.size is None:
             raise InputError("the run's size is not resolved yet")
-        return SeVAEModelConfig(size=self.size, vanilla=self.vanilla)
+        return SeVAEModelConfig(size=self.size, vanilla=self.vanilla, grids="paper")
 
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> SeVAEConfig:
@@ -227,10 +238,16 @@ def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:
     series = {"train": [m["train_loss"] for m in metrics]}
     if any(math.isfinite(m.get("val_loss", math.nan)) for m in metrics):
         series["val"] = [m.get("val_loss", math.nan) for m in metrics]
-    save_line_chart(run / "loss.png", series, x=[m["epoch"] for m in metrics], title="loss per image", log_y=True)
+    epochs = [m["epoch"] for m in metrics]
+    save_line_chart(run / "loss.png", series, x=epochs, title="seVAE loss per image", ylabel="loss", log_y=True)
 
 
 # -- the loop ---------------------------------------------------------------------------------
+
+
+def _loss_weights(weight: torch.Tensor, mode: str, area_scale: float) -> torch.Tensor:
+    """nu per image as the loader made it, or pooled over the batch (``--weights batch``)."""
+    return weight if mode == "image" else pool_batch_weights(weight, area_scale=area_scale)
 
 
 def _epoch_seed(seed: int, epoch: int, rank: int) -> int:
@@ -245,6 +262,8 @@ def _evaluate(
     beta: float,
     vanilla: bool,
     precision: str = "fp32",
+    weights: str = "image",
+    area_scale: float = 1.0,
 ) -> tuple[float, float, float]:
     device = ranks.device
     model.eval()
@@ -255,7 +274,8 @@ def _evaluate(
             with autocast(precision, device):
                 logits, mu, logvar = model(to_layout(x))
             logits, mu, logvar = logits.float(), mu.float(), logvar.float()
-            terms = sevae_loss(logits, x, valid, None if vanilla else weight, mu, logvar, beta)
+            nu = None if vanilla else _loss_weights(weight, weights, area_scale)
+            terms = sevae_loss(logits, x, valid, nu, mu, logvar, beta)
             n = x.shape[0]
             sums = [
                 sums[0] + float(terms.total) * n,
@@ -284,14 +304,19 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
     elif (run / LAST).exists() or (run / "config.json").exists():
         raise InputError(f"{run}: already holds a run; pass --resume to continue it or choose a new --out")
     config = _resolve(config)
-    if config.epochs < 1 or config.batch < 1 or config.lr <= 0 or config.val_every < 1:
+    # `not lr > 0`, not `lr <= 0`: NaN fails it too; beyond float32 torch's Adam cannot take it
+    if config.epochs < 1 or config.batch < 1 or not 0 < config.lr <= MAX_LR or config.val_every < 1:
         raise InputError(
             f"epochs, batch, lr and val_every must be positive (got {config.epochs}, {config.batch}, {config.lr},"
             f" {config.val_every})"
         )
+    if not 0 <= config.beta < math.inf:
+        raise InputError(f"beta must be 0 or more and finite, got {config.beta}")
     device, distributed, is_main = ranks.device, ranks.distributed, ranks.is_main
     local_batch = ranks.local_batch(config.batch)
     size = parse_size(config.size or "")
+    meta = open_store(config.store, storage_options=config.storage_options).meta
+    area_scale = meta.height * meta.width / (size[0] * size[1])  # store pixels per input pixel (--weights batch)
     if not is_main:
         say = _silent
 
@@ -304,10 +329,8 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
     metrics: list[dict[str, float]] = []
     if config.resume:
         state = load_checkpoint(run / LAST, device)
-        model.load_state_dict(state["model"])
+        load_weights(model, state["model"], run / LAST)  # one line if the network changed since
         optimizer.load_state_dict(state["optimizer"])
-        for group in optimizer.param_groups:
-            group["lr"] = config.lr
         start_epoch = int(state["epoch"])
         metrics = [dict(m) for m in state["metrics"]]
         say(f"resuming {run} after epoch {start_epoch}")
@@ -322,6 +345,7 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
         config.split,
         "train",
         flip=config.flip and not config.cache,  # the cache draws its flips itself
+        include_proposals=config.proposals,
         storage_options=config.storage_options,
     )
     cache = _fill_cache(train_ds, size, is_main) if config.cache and start_epoch < config.epochs else None
@@ -375,14 +399,18 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
             net.train()
             sums = [0.0, 0.0, 0.0, 0.0]
             t0 = time.perf_counter()
+            steps, lr = len(train_loader), config.lr
             for step, batch in enumerate(train_loader):
+                lr = lr_at(epoch * steps + step, config.epochs * steps, config.lr, config.lr_schedule, config.warmup)
+                set_lr(optimizer, lr)
                 x, valid, weight = batch_to_input(batch, size, device)
                 with autocast(precision, device):
                     logits, mu, logvar = net(to_layout(x))
-                nu = None if config.vanilla else weight
+                nu = None if config.vanilla else _loss_weights(weight, config.weights, area_scale)
                 terms = sevae_loss(logits.float(), x, valid, nu, mu.float(), logvar.float(), config.beta)
                 if not ranks.all_finite(terms.total):
-                    raise TrainingError(_nan_message(run, last, metrics, float(terms.total.detach()), epoch, step))
+                    value = float(terms.total.detach())
+                    raise TrainingError(_nan_message(run, last, metrics, f"loss became {value}", epoch, step))
                 optimizer.zero_grad(set_to_none=True)
                 terms.total.backward()
                 optimizer.step()
@@ -400,7 +428,9 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
             v_total, v_recon, v_kl = (
                 (math.nan, math.nan, math.nan)
                 if val_loader is None or ((epoch + 1) % config.val_every and epoch + 1 < config.epochs)
-                else _evaluate(net, val_loader, size, ranks, config.beta, config.vanilla, precision)
+                else _evaluate(
+                    net, val_loader, size, ranks, config.beta, config.vanilla, precision, config.weights, area_scale
+                )
             )
             row = {
                 "epoch": float(epoch + 1),
@@ -412,9 +442,11 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
                 "val_kl": v_kl,
                 "frames_per_s": count / seconds,
                 "seconds": seconds,
-                "lr": config.lr,
+                "lr": lr,
             }
             metrics.append(row)
+            if not ranks.finite_weights(model):
+                raise TrainingError(_nan_message(run, last, metrics[:-1], "the weights became non-finite", epoch, step))
             if is_main:
                 save_checkpoint(
                     last,
@@ -446,16 +478,13 @@ def _silent(_message: str) -> None:
     return None
 
 
-def _nan_message(run: Path, last: Path, metrics: list[dict[str, float]], value: float, epoch: int, step: int) -> str:
+def _nan_message(run: Path, last: Path, metrics: list[dict[str, float]], what: str, epoch: int, step: int) -> str:
     if last.exists():
         done = int(metrics[-1]["epoch"]) if metrics else 0
         kept = f"the last good checkpoint {last} (after epoch {done}) is kept"
     else:
         kept = "no checkpoint had been written yet"
-    return (
-        f"{run}: loss became {value} at epoch {epoch + 1}, step {step + 1}; training stopped and {kept}. "
-        "Try a lower --lr."
-    )
+    return f"{run}: {what} at epoch {epoch + 1}, step {step + 1}; training stopped and {kept}. Try a lower --lr."
 
 
 def _save_montage(
@@ -469,9 +498,13 @@ def _save_montage(
     model.eval()
     recon = model.reconstruct(x)
     model.train(was_training)
-    save_png(
+    sheet = montage(
+        x[:, 0].cpu().numpy(), valid[:, 0].cpu().numpy(), weight[:, 0].cpu().numpy(), recon[:, 0].cpu().numpy()
+    )
+    bar = figures.scale_bar(sheet.shape[1], figures.depth_lut(), 0.0, 1.0, "depth / max depth (model input)")
+    figures.save_image(
         path,
-        montage(
-            x[:, 0].cpu().numpy(), valid[:, 0].cpu().numpy(), weight[:, 0].cpu().numpy(), recon[:, 0].cpu().numpy()
-        ),
+        np.concatenate([sheet, bar], axis=0),
+        title=f"seVAE reconstructions, {path.stem.removeprefix('recon_')}",
+        description="rows of input / reconstruction / loss weights ν (thin pixels outlined)",
     )

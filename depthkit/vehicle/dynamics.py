@@ -48,8 +48,8 @@ class Timing:
     def __post_init__(self) -> None:
         if self.horizon < 1:
             raise VehicleError(f"horizon must be at least 1, got {self.horizon}")
-        if self.v_max <= 0:
-            raise VehicleError(f"--v-max must be positive, got {self.v_max}")
+        if not 0 < self.v_max < np.inf:  # NaN fails too
+            raise VehicleError(f"--v-max must be positive and finite, got {self.v_max}")
         if self.camera_hz <= 0 or self.frames_per_action < 1 or self.substeps_per_frame < 1:
             raise VehicleError("camera rate, frames per action and substeps must be positive")
 
@@ -76,7 +76,7 @@ class RobotConfig:
     max_tilt: float = 0.6  # rad
 
     def __post_init__(self) -> None:
-        if self.radius <= 0 or self.velocity_lag_s <= 0 or self.max_accel <= 0:
+        if not all(0 < v < np.inf for v in (self.radius, self.velocity_lag_s, self.max_accel)):
             raise VehicleError("robot radius, velocity lag and acceleration limit must be positive")
         if self.yaw_lag_s <= 0 or self.max_yaw_rate <= 0:
             raise VehicleError("yaw lag and yaw-rate limit must be positive")

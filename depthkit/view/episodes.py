@@ -22,7 +22,7 @@ from depthkit.view.errors import ViewError
 from depthkit.view.rrd import camera, parse_frames, require_rerun
 from depthkit.view.world import log_world
 
-__all__ = ["episode_numbers", "log_episodes"]
+__all__ = ["episode_frame_count", "episode_numbers", "log_episodes"]
 
 PATH_COLOR = (30, 90, 220)
 PRIMITIVE_COLOR = (0, 200, 120)
@@ -37,6 +37,12 @@ def episode_numbers(spec: str, available: np.ndarray) -> list[int]:
     top = (max(have) + 1) if have else 0
     picked = parse_frames(spec, top, "--episodes")
     return [e for e in picked if e in set(have)]
+
+
+def episode_frame_count(shard: Shard, episodes: str, frames: str | None = None) -> int:
+    """How many frames `log_episodes` logs of `shard` (a progress bar's total)."""
+    numbers = shard.read(["episode"])["episode"]
+    return sum(len(parse_frames(frames, int((numbers == e).sum()))) for e in episode_numbers(episodes, numbers))
 
 
 def _timing(shard: Shard) -> Timing:

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from depthkit.geometry import Intrinsics
+from depthkit.outputs import output_target, replacing_file
 from depthkit.sim.poses import camera_matrix
 from depthkit.view.errors import ViewError
 from depthkit.view.rrd import APP_ID, camera, open_recording, require_rerun
@@ -126,6 +127,7 @@ def parts_folder(out: str | os.PathLike[str]) -> Path:
         raise ViewError(f"{out}: a Rerun recording must end in .rrd")
     if not out.parent.is_dir():
         raise ViewError(f"{out}: folder {out.parent} does not exist")
+    output_target(out)  # a device, fifo or socket: refused before any flight
     folder = out.with_name(out.name + ".parts")
     folder.mkdir(exist_ok=True)
     return folder
@@ -145,9 +147,8 @@ def merge_recordings(parts: Sequence[str | os.PathLike[str]], out: str | os.Path
         raise ViewError(f"{out}: no flights were recorded")
     streams = [RrdReader(str(p)).stream() for p in parts]
     merged = streams[0] if len(streams) == 1 else LazyChunkStream.merge(*streams)
-    tmp = out.with_name(out.name + ".partial")
-    merged.write_rrd(tmp, application_id=APP_ID, recording_id="flights")
-    os.replace(tmp, out)
+    with replacing_file(out) as tmp:
+        merged.write_rrd(tmp, application_id=APP_ID, recording_id="flights")
     for p in parts:
         Path(p).unlink(missing_ok=True)
     folder = Path(parts[0]).parent

@@ -16,7 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from depthkit.errors import InputError
 from depthkit.geometry import Intrinsics
+from depthkit.outputs import output_target, replacing_file
+from depthkit.ranges import parse_range
 from depthkit.view.errors import ViewError
 
 __all__ = [
@@ -45,16 +48,22 @@ def require_rerun() -> ModuleType:
     return rerun
 
 
-def open_recording(out: str | os.PathLike[str], name: str, *, recording_id: str | None = None) -> Any:
-    """A recording stream of its own (never the global one) streaming into the file `out`."""
-    rr = require_rerun()
-    path = Path(out)
+def _check_out(path: Path) -> None:
+    """A recording's file: ending in .rrd, in a folder that exists, a regular file or nothing yet."""
     if path.suffix != ".rrd":
         raise ViewError(f"{path}: a Rerun recording must end in .rrd")
     if not path.parent.is_dir():
         raise ViewError(f"{path}: folder {path.parent} does not exist")
     if path.is_dir():
         raise ViewError(f"{path}: is a folder")
+    output_target(path)  # devices, fifos, sockets: refused
+
+
+def open_recording(out: str | os.PathLike[str], name: str, *, recording_id: str | None = None) -> Any:
+    """A recording stream of its own (never the global one) streaming into the file `out`."""
+    rr = require_rerun()
+    path = Path(out)
+    _check_out(path)
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id or name)
     rec.send_recording_name(name)
     try:
@@ -66,34 +75,31 @@ def open_recording(out: str | os.PathLike[str], name: str, *, recording_id: str 
 
 @contextmanager
 def recording(out: str | os.PathLike[str], name: str, *, recording_id: str | None = None) -> Iterator[Any]:
-    """`open_recording`, flushed and closed at the end; on an error the partial file is removed."""
-    rec = open_recording(out, name, recording_id=recording_id)
-    try:
-        yield rec
-    except BaseException:
-        rec.disconnect()
-        Path(out).unlink(missing_ok=True)
-        raise
-    rec.flush()
-    rec.disconnect()
+    """`open_recording` into a temporary file beside `out`, flushed, closed and moved over `out`
+    at the end; on an error only the temporary file is removed (`depthkit.outputs`)."""
+    require_rerun()
+    _check_out(Path(out))
+    with replacing_file(out) as tmp:
+        rec = open_recording(tmp, name, recording_id=recording_id)
+        try:
+            yield rec
+        finally:
+            rec.flush()
+            rec.disconnect()
 
 
 def parse_frames(spec: str | None, n: int, what: str = "--frames") -> range:
-    """``START:STOP`` (either may be left out, Python-style, negatives from the end) or ``I``, within ``n``."""
-    if spec is None or spec in ("", ":"):
-        return range(n)
+    """``START:STOP`` (either may be left out; STOP beyond ``n`` is clipped to it) or ``I``, within ``n``.
+
+    Negative or reversed ranges are errors (`depthkit.ranges`), not a view of nothing.
+    """
     try:
-        if ":" in spec:
-            a, b = spec.split(":", 1)
-            start = int(a) if a.strip() else None
-            stop = int(b) if b.strip() else None
-            return range(n)[slice(start, stop)]
-        i = int(spec)
-    except ValueError:
-        raise ViewError(f"{what} must be START:STOP or an index, got {spec!r}") from None
-    if not -n <= i < n:
-        raise ViewError(f"{what} {i} is out of range (0..{n - 1})")
-    return range(i % n, i % n + 1)
+        start, stop = parse_range(spec, what)
+    except InputError as exc:
+        raise ViewError(str(exc)) from None
+    if spec is not None and ":" not in spec and spec.strip() and start >= n:
+        raise ViewError(f"{what} {start} is out of range (0..{n - 1})")
+    return range(n)[start:stop]
 
 
 def camera(intrinsics: Intrinsics, width: int, height: int) -> Any:

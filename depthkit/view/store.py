@@ -192,8 +192,9 @@ def _log_shard(
     stamps = shard.read(["timestamp_ns"])["timestamp_ns"].astype(np.int64)
     t0 = int(stamps[0]) if stamps.size else 0
     per = fmt.FRAMES_PER_SHARD
+    # a block is read when any frame of it is wanted (frame 0 counts: a list, not its truth value)
     blocks = (
-        [b for b in range(frames.start // per, -(-frames.stop // per)) if any(_wanted(frames, b, per))]
+        [b for b in range(frames.start // per, -(-frames.stop // per)) if len(_wanted(frames, b, per)) > 0]
         if frames
         else []
     )
@@ -283,21 +284,26 @@ def view_store(
     weights: WeightConfig | None = None,
     include_proposals: bool = False,
     progress: Callable[[int], None] | None = None,
+    on_total: Callable[[int], None] | None = None,
     storage_options: dict[str, Any] | None = None,
 ) -> ViewSummary:
     """Write the `.rrd` view of a store's frame shards, or with `episodes` of its collision episodes.
 
     `frames` (``START:STOP``) picks frames within each shard, `episodes` (``START:STOP``,
     ``all``) episodes within each episode shard; `shards` restricts either to those ids.
+    `progress` is called with the frames just logged, `on_total` once before the first with
+    how many will be (a progress bar's total).
     """
     s = open_store(store, storage_options=storage_options)
     summary = ViewSummary(str(out))
     if episodes is not None:
-        from depthkit.view.episodes import log_episodes
+        from depthkit.view.episodes import episode_frame_count, log_episodes
 
         ids = _select(s, shards, fmt.EPISODES)
         if not ids:
             raise ViewError(f"{s.path}: has no collision episodes (collect them with 'depthkit episodes collect')")
+        if on_total is not None:
+            on_total(sum(episode_frame_count(s.shard(sid, fmt.EPISODES), episodes, frames) for sid in ids))
         with recording(out, f"{os.path.basename(str(store).rstrip('/'))} episodes") as rec:
             for sid in ids:
                 for name, n in log_episodes(rec, s, s.shard(sid, fmt.EPISODES), episodes, frames).items():
@@ -311,6 +317,8 @@ def view_store(
         hint = " (it has episodes: add --episodes all)" if s.shard_ids(fmt.EPISODES) else ""
         raise ViewError(f"{s.path}: has no frame shards to view{hint}")
     picks = {sid: parse_frames(frames, s.shard(sid).n_frames) for sid in ids}
+    if on_total is not None:
+        on_total(sum(len(r) for r in picks.values()))
     cfg = weights or WeightConfig()
     with recording(out, os.path.basename(str(store).rstrip("/"))) as rec:
         rec.send_blueprint(_layout([(sid, s.shard(sid).has("color")) for sid in picks]))

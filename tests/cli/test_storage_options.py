@@ -23,8 +23,8 @@ def _commands(group: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
             yield f"{prefix}{name}", command
 
 
-# stores of the formats `migrate` upgrades were only ever written to local folders
-LOCAL_ONLY = {"migrate"}
+# commands that take STORE but read only local folders (none today: `migrate` takes URLs too)
+LOCAL_ONLY: set[str] = set()
 
 
 def test_every_command_with_a_store_takes_storage_options() -> None:
@@ -52,9 +52,15 @@ def test_a_malformed_pair_is_a_usage_error(tmp_path: Path) -> None:
     assert not Path(store).exists()
 
 
-def test_migrate_says_it_is_for_local_stores() -> None:
-    r = runner.invoke(app, ["migrate", "s3://bucket/old.zarr"])
-    assert r.exit_code == 2 and "local stores" in r.output, r.output
+def test_migrate_of_an_unreachable_store_is_one_line() -> None:
+    import socket
+
+    with socket.socket() as sock:  # a free port on loopback with nothing listening
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    r = runner.invoke(app, ["migrate", "s3://bucket/old.zarr", "-S", f"endpoint_url=http://127.0.0.1:{port}"])
+    lines = [line for line in r.output.splitlines() if line.strip()]
+    assert r.exit_code == 2 and len(lines) == 1 and "s3://bucket/old.zarr" in lines[0], r.output
 
 
 def test_pairs_given_for_a_local_store_do_no_harm(tmp_path: Path) -> None:

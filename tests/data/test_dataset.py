@@ -84,3 +84,20 @@ def test_export_round_trip_hdf5_and_zarr(split_store, tmp_path) -> None:
     with h5py.File(tmp_path / "val.hdf5") as f:  # plain h5py reads it
         assert f["depth"].dtype == np.uint16 and f["depth"].chunks == (1, 36, 48)
         assert f["weight"].shape[0] == len(ds)
+
+
+def test_proposals_change_the_weights_only_on_frames_without_labels(tmp_path) -> None:
+    """What `train sevae --proposals` trains on: frame 0 is hand-labelled, 1 and 2 carry proposals."""
+    from depthkit.label import propose
+    from tests.label.test_auto import real_store
+
+    store, _ = real_store(tmp_path / "s.zarr")
+    propose(store)
+    plain = StoreDataset(tmp_path / "s.zarr", split=None)
+    with_props = StoreDataset(tmp_path / "s.zarr", split=None, include_proposals=True)
+    for i in range(3):
+        a, b = plain[i]["weight"], with_props[i]["weight"]
+        if i == 0:
+            assert torch.equal(a, b) and (a > 1).any()
+        else:
+            assert (a == 1).all() and (b > 1).any()

@@ -12,15 +12,18 @@ from depthkit.store import Store
 
 
 def _propose_rods(store: Store) -> None:
-    """Turn every rod into a machine proposal: not ground-truth thin, label ``proposed``."""
+    """Turn every rod into a machine proposal (not ground-truth thin, label ``proposed``) and
+    drop the other rows of its frame: proposals stand on frames without ground truth."""
     for sid in store.shard_ids():
         obj = store.shard(sid).objects()
         rod = np.asarray([str(v) == "rod" for v in obj["label"].tolist()], dtype=bool)
         if not rod.any():
             continue
+        keep = rod | ~np.isin(obj["frame"], obj["frame"][rod])
         label = np.asarray(obj["label"], dtype=object)
         label[rod] = PROPOSED_LABEL
-        rewrite_labels(store, sid, objects=obj | {"label": label, "thin": obj["thin"] & ~rod})
+        table = obj | {"label": label, "thin": obj["thin"] & ~rod}
+        rewrite_labels(store, sid, objects={c: np.asarray(v)[keep] for c, v in table.items()})
 
 
 @pytest.mark.parametrize("proposals", [False, True])

@@ -4,6 +4,7 @@ import pytest
 
 from depthkit.data import load_split, make_split, split_table
 from depthkit.data.errors import DataError
+from depthkit.data.splits import split_warnings
 from depthkit.store import open_store
 from tests.data.conftest import add_sequence
 
@@ -66,3 +67,42 @@ def test_cli_split_and_export(split_store, tmp_path) -> None:
     assert r.exit_code == 2 and "no split" in r.output
     r = runner.invoke(app, ["split", split_store.path, "--by", "scene"])
     assert r.exit_code == 2
+
+
+def test_a_split_of_an_existing_name_is_refused_without_replace(split_store) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    first = make_split(split_store, name="default", val=0.2, seed=0)
+    with pytest.raises(DataError, match="--replace"):
+        make_split(split_store, name="default", val=0.5, seed=1)
+    assert load_split(split_store, "default").sequences == first.sequences
+    r = CliRunner().invoke(app, ["split", split_store.path, "--val", "0.5", "--seed", "1"])
+    assert r.exit_code == 2 and r.output.count("\n") == 1 and "--replace" in r.output, r.output
+    kept = load_split(open_store(split_store.path), "default")
+    assert kept.val == 0.2 and kept.sequences == first.sequences
+    r = CliRunner().invoke(app, ["split", split_store.path, "--val", "0.5", "--seed", "1", "--replace"])
+    assert r.exit_code == 0, r.output
+    assert load_split(open_store(split_store.path), "default").val == 0.5
+
+
+def test_a_kind_without_validation_frames_is_warned_about(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+    from depthkit.store import create_store
+
+    store = create_store(tmp_path / "s.zarr", height=36, width=48)
+    for i in range(8):
+        add_sequence(store, f"real{i}", 10, kind="realsense", seed=i)
+    for i in range(2):  # two sim sequences are too few for 20 %: both go to train
+        add_sequence(store, f"sim{i}", 10, kind="sim", seed=10 + i)
+    r = CliRunner().invoke(app, ["split", store.path, "--val", "0.2"])
+    assert r.exit_code == 0, r.output
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1, r.stderr
+    assert "'sim'" in warnings[0] and "no validation frames" in warnings[0] and "--val" in warnings[0]
+    assert "warning" not in r.stdout
+    sp = load_split(open_store(store.path), "default")
+    assert not split_warnings(sp, [row for row in split_table(store, sp) if row["kind"] == "realsense"])

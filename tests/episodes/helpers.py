@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from depthkit.geometry import Intrinsics
@@ -11,8 +13,17 @@ from depthkit.store import format as fmt
 __all__ = ["write_episodes"]
 
 
-def write_episodes(store: Store, world: int, lengths: list[int], *, horizon: int, rng: np.random.Generator) -> None:
-    """One world's shard of episodes of the given lengths; every episode but the second ends in a crash."""
+def write_episodes(
+    store: Store,
+    world: int,
+    lengths: list[int],
+    *,
+    horizon: int,
+    rng: np.random.Generator,
+    world_config: dict[str, Any] | None = None,
+) -> None:
+    """One world's shard of episodes of the given lengths; every episode but the second ends in a crash.
+    `world_config` (a `WorldConfig.to_dict()`) is kept as `episodes collect` keeps it, for pictures."""
     h, w = store.meta.height, store.meta.width
     with ShardWriter(
         store,
@@ -21,7 +32,10 @@ def write_episodes(store: Store, world: int, lengths: list[int], *, horizon: int
         sequence=f"world{world}",
         intrinsics=Intrinsics(w / 2.4, w / 2.4, w / 2, h / 2),
         root=fmt.EPISODES,
-        extra={"config": {"collect": {"timing": {"horizon": horizon, "v_max": 2.0}}}},
+        extra={
+            "config": {"collect": {"timing": {"horizon": horizon, "v_max": 2.0}}}
+            | ({"world": world_config} if world_config else {})
+        },
     ) as writer:
         for e, n in enumerate(lengths):
             for k in range(n):
@@ -39,4 +53,6 @@ def write_episodes(store: Store, world: int, lengths: list[int], *, horizon: int
                         "yaw": np.float32(rng.uniform(-3, 3)),
                     },
                 )
+        ends = ["timeout" if e == 1 else "collision" for e in range(len(lengths))]
+        writer.set_extra(episodes={"lengths": lengths, "ends": ends})  # as `episodes collect` keeps them
         writer.commit()

@@ -56,6 +56,7 @@ def test_both_latents_match_the_encoder_and_are_kept_until_it_changes(tmp_path: 
         np.testing.assert_allclose(np.asarray(shard.array(name)[:]), want, atol=1e-5)
         tags = dict(shard.array(name).attrs)["depthkit"]
         assert tags["checkpoint_sha256"] == sha and tags["flipped"] is flip and tags["size"] == "135x240"
+        assert tags["precision"] == "fp32"  # what a flight encodes at for a CPN trained on them
     assert store.stale_staging() == []
 
     folder = store.local_path / fmt.EPISODES / sid

@@ -4,10 +4,13 @@ and running the same command again resumes instead of redoing the work."""
 from __future__ import annotations
 
 import csv
+import importlib.util
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -36,12 +39,14 @@ def sevae(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return train_sevae(SeVAEConfig(store=str(path), out=str(out), epochs=1, batch=4, workers=0)).checkpoint
 
 
+@pytest.mark.slow  # about 75 s: both VAEs trained through the driver, twice
 def test_table1_trains_both_models_with_curves_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "t1"
-    args = ["--out", str(out), "--worlds", "1", "--frames", "6", "--budget", "20", "--curve", "2", "--parallel"]
+    args = ["--out", str(out), "--worlds", "1", "--frames", "6", "--budget", "40", "--curve", "2", "--parallel"]
     first = _run("table1.py", *args)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     assert "| Semantic pixels |" in first.stdout and "thin labels on" in first.stdout
+    assert "1 rendered clean, 1 with sensor noise" in first.stdout  # --clean-share 0.5 by default
     with open(out / "curve.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert sorted({r["model"] for r in rows}) == ["sevae", "vae"] and len(rows) == 4
@@ -52,6 +57,7 @@ def test_table1_trains_both_models_with_curves_and_resumes(tmp_path: Path) -> No
     assert "epoch 1/" not in again.stdout  # nothing retrained
 
 
+@pytest.mark.slow  # about 140 s: episodes, three networks and flights through the driver, twice
 def test_table2_flies_three_methods_with_intervals_and_resumes(tmp_path: Path, sevae: Path) -> None:
     out = tmp_path / "t2"
     args = ["--vae", str(sevae), "--out", str(out), "--episodes", "3", "--presets", "dense", "--alternatives", "1"]
@@ -66,7 +72,7 @@ def test_table2_flies_three_methods_with_intervals_and_resumes(tmp_path: Path, s
         assert f"{method}: flies threshold" in first.stdout
         assert len(list((out / "tune" / method.replace(" ", "_")).iterdir())) == 2
     assert not (out / "tune" / "blind_CPN").exists()
-    assert "Wilson" in table and "chosen on seed 0" in table
+    assert "Wilson" in table and "chosen on seed 0" in table and "clean flight camera" in table
     blind = out / "blind-hold"  # a training stopped before its first epoch ended: only its config is there
     for f in blind.iterdir():
         if f.name != "config.json":
@@ -76,3 +82,71 @@ def test_table2_flies_three_methods_with_intervals_and_resumes(tmp_path: Path, s
     assert "collected and built" in again.stdout and again.stdout.count("trained in") == 3
     assert (blind / "best.pt").is_file()  # trained again from the start
     assert (out / "table.md").read_text().count("chosen on seed") == 1
+
+
+def _table1() -> Any:
+    spec = importlib.util.spec_from_file_location("table1", ROOT / "experiments" / "table1.py")
+    assert spec is not None and spec.loader is not None
+    module = sys.modules.setdefault("table1", importlib.util.module_from_spec(spec))
+    spec.loader.exec_module(module)  # registered first: its dataclasses look their module up
+    return module
+
+
+def test_labels_are_withheld_per_image_across_every_world(tmp_path: Path) -> None:
+    """``--labeled-share`` keeps the labelled third on images of every world (the paper's
+    per-image share), not on a third of the worlds: as asked, deterministic for a seed."""
+    table1 = _table1()
+    store = create_store(tmp_path / "s.zarr", height=36, width=48)
+    for i in range(4):
+        add_sequence(store, f"sim{i}", 6, kind="sim", rods=True, seed=i)
+    add_sequence(store, "real", 6, kind="realsense", rods=False)
+    split = make_split(store, name="t", val=0.2, seed=0)
+    train = split.frames(store, "train")
+    sim_train = [sid for sid, _ in train if store.shard(sid).kind == "sim"]
+    total = sum(len(f) for _, f in train)
+
+    def labelled() -> dict[str, set[int]]:
+        out = {}
+        for sid in sim_train:
+            table = store.shard(sid).objects()
+            out[sid] = {int(f) for f, t in zip(table["frame"], table["thin"], strict=True) if t}
+        return out
+
+    labeled, seen = table1.share_labels(store, train, 1 / 3, "image", 0)
+    per_world = labelled()
+    assert seen == total and labeled == math.ceil(total / 3) == sum(len(v) for v in per_world.values())
+    assert len(sim_train) == 3 and all(per_world.values())  # every training world keeps some labels
+    counts = [len(v) for v in per_world.values()]
+    assert max(counts) - min(counts) <= 1  # evenly spread (every world has 6 thin frames)
+    assert table1.share_labels(store, train, 1 / 3, "image", 0) == (labeled, total) and labelled() == per_world
+    table1.share_labels(store, train, 1 / 3, "world", 0)  # the old rule: whole worlds
+    by_world = labelled()
+    assert any(not v for v in by_world.values()) and all(len(v) in (0, 6) for v in by_world.values())
+    table1.share_labels(store, train, 1 / 3, "image", 0)  # labels restored from the objects' widths
+    assert labelled() == per_world
+
+
+def test_clean_share_sets_how_many_worlds_are_rendered_each_way() -> None:
+    render_counts = _table1().render_counts
+    assert render_counts(17, 0.5) == (17, 17)
+    assert render_counts(17, 0.0) == (0, 17) and render_counts(17, 1.0) == (17, 0)
+    assert render_counts(10, 0.25) == (3, 10) and render_counts(10, 0.75) == (10, 3)
+
+
+def test_table2_flies_the_table_again_with_a_noisy_flight_camera(tmp_path: Path) -> None:
+    """``table2.py --sensor-noise``: the same methods, settings and courses, flown through the
+    sim's sensor model into a table of their own beside the clean one."""
+    import argparse
+
+    from depthkit.navigation.evaluate import Method
+
+    spec = importlib.util.spec_from_file_location("table2", ROOT / "experiments" / "table2.py")
+    assert spec is not None and spec.loader is not None
+    table2 = sys.modules.setdefault("table2", importlib.util.module_from_spec(spec))
+    spec.loader.exec_module(table2)
+    args = argparse.Namespace(runs=1, distance=1.0, speed=1.5, seed=1, workers=1, tune_seed=0)
+    oracle = Method("oracle", "oracle")
+    noisy = table2.fly(args, [oracle], {"oracle": (0.5, 0)}, tmp_path, sensor_noise=True)
+    assert "| oracle |" in noisy and "noisy flight camera" in noisy
+    assert (tmp_path / "sensor-noise" / "table.md").read_text() == noisy
+    assert not (tmp_path / "table.md").exists() and (tmp_path / "nav-sensor-noise" / "oracle" / "runs.jsonl").is_file()

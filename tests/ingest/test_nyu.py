@@ -262,6 +262,30 @@ def _bad_files(demo_mat: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
     scipy.io.savemat(no_test, {"trainNdxs": np.array([[1]])})
     cases["splits missing key"] = ([str(demo_mat), "--splits", str(no_test)], "'testNdxs'")
     cases["no file"] = ([str(tmp / "absent.mat")], "no such file")
+    # links and label values (issue 30.9): one line each, not a traceback
+    signed = _copy(demo_mat, tmp / "signed.mat")
+    with h5py.File(signed, "r+") as f:
+        values = f["labels"][()].astype(np.int16)
+        values[3, 100, 100] = -1  # in the last scene: earlier shards are committed first
+        del f["labels"]
+        f.create_dataset("labels", data=values)
+    cases["labels int16 -1"] = ([str(signed)], "class index -1 in 'labels'")
+    loop = _copy(demo_mat, tmp / "loop.mat")
+    with h5py.File(loop, "r+") as f:
+        del f["depths"]
+        f["depths"] = h5py.SoftLink("/depths_b")
+        f["depths_b"] = h5py.SoftLink("/depths")
+    cases["depths soft-link loop"] = ([str(loop)], "'depths' is a soft link that loops")
+    dangling = _copy(demo_mat, tmp / "dangling.mat")
+    with h5py.File(dangling, "r+") as f:
+        del f["depths"]
+        f["depths"] = h5py.SoftLink("/gone")
+    cases["depths dangling soft link"] = ([str(dangling)], "'depths' is a soft link to '/gone', which is not in")
+    external = _copy(demo_mat, tmp / "external.mat")
+    with h5py.File(external, "r+") as f:
+        del f["depths"]
+        f["depths"] = h5py.ExternalLink(str(demo_mat), "/depths")  # a real file: it would be read
+    cases["depths external link"] = ([str(external)], "'depths' is an external link to")
     return cases
 
 
@@ -313,3 +337,58 @@ def test_far_depth_clipped_by_default_or_invalid(demo_mat: Path, tmp_path: Path)
         beyond_any |= bool(extra.any())
     assert beyond_any
     assert not all(f["valid"].all() for _, f in got["clip"])  # holes (sensor zeros) stay invalid
+
+
+# scenes whose names clean alike (issue 30.2): kitchen/1 vs kitchen-1, a shared long prefix, scripts
+ALIKE = ["kitchen/1", "kitchen-1", "a" * 60 + "x", "a" * 60 + "y", "日本", "한국"]
+
+
+def test_scenes_that_clean_alike_get_their_own_shards(tmp_path: Path) -> None:
+    mat = write_demo_mat(tmp_path / "alike.mat", n_frames=len(ALIKE), scenes=ALIKE)
+    store_path = tmp_path / "s.zarr"
+    args = ["ingest", "nyu", str(store_path), str(mat)]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0 and f"wrote {len(ALIKE)} shard(s), {len(ALIKE)} frames" in r.output, r.output
+    store = open_store(store_path)
+    assert sorted(s.sequence for s in store.shards()) == sorted(ALIKE)
+    assert all(s.n_frames == 1 for s in store.shards())
+    ids = set(store.shard_ids())
+    assert len(ids) == len(ALIKE) and all(sid.startswith("nyu-") for sid in ids)
+    r = runner.invoke(app, [*args, "--replace"])
+    assert r.exit_code == 0 and f"wrote {len(ALIKE)} shard(s), {len(ALIKE)} frames" in r.output, r.output
+    store = open_store(store_path)
+    assert set(store.shard_ids()) == ids and sum(s.n_frames for s in store.shards()) == len(ALIKE)
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0 and f"wrote 0 shard(s), 0 frames; {len(ALIKE)} already in" in r.output, r.output
+
+
+def test_stores_keep_the_ids_they_were_ingested_with(
+    demo_mat: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A store ingested before ids carried the scene name's hash: its shards keep their ids."""
+    from depthkit.ingest.nyu import ingest as nyu_ingest
+    from depthkit.store.ids import shard_id_for
+
+    store_path = tmp_path / "s.zarr"
+    with monkeypatch.context() as m:
+        m.setattr(nyu_ingest, "named_shard_id", shard_id_for)  # the id rule of earlier versions
+        ingest_nyu(store_path, demo_mat)
+    old = set(open_store(store_path).shard_ids())
+    assert len(old) == 2
+    digest = tree_digest(store_path)
+    assert ingest_nyu(store_path, demo_mat).written == [] and tree_digest(store_path) == digest
+    result = ingest_nyu(store_path, demo_mat, replace=True)
+    assert set(result.written) == old and set(open_store(store_path).shard_ids()) == old
+    # a new frame range is a new run: its shards get today's ids
+    ingest_nyu(store_path, demo_mat, frames="0:1")
+    assert len(set(open_store(store_path).shard_ids()) - old) == 1
+
+
+def test_a_batch_never_writes_one_id_twice() -> None:
+    from depthkit.store.ids import named_shard_id, require_distinct_ids
+
+    ids = [named_shard_id("nyu", name, "ab" * 32) for name in ALIKE]
+    assert len(set(ids)) == len(ALIKE)
+    require_distinct_ids(list(zip(ALIKE, ids, strict=True)), "f.mat")
+    with pytest.raises(ValueError, match=r"f.mat: 'kitchen/1' and 'kitchen-1' would both be written as shard nyu-k"):
+        require_distinct_ids([("kitchen/1", "nyu-kitchen-1-x"), ("kitchen-1", "nyu-kitchen-1-x")], "f.mat")

@@ -197,3 +197,22 @@ def test_preview_shows_weights(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     sheet = cv2.imread(str(tmp_path / "p.png"))
     assert sheet is not None and sheet.shape[1] > 4 * 240
+
+
+def test_unmeasured_widths_export_as_strict_json(tmp_path: Path) -> None:
+    """A width that could not be measured (NaN) is left out: JSON has no NaN, and import refuses one."""
+    from depthkit.samples.frames import synthetic_frames
+    from depthkit.store import ShardWriter, Source, create_store
+    from tests.label.helpers import INTR, SHA
+
+    store = create_store(tmp_path / "s.zarr")
+    (frame,) = synthetic_frames(1, seed=0, fx=INTR.fx)
+    with ShardWriter(store, "rec", source=Source("sim", "test://rec", SHA), sequence="rec", intrinsics=INTR) as w:
+        w.append(frame.depth_m, timestamp_ns=0, instances=frame.instances)
+        for k in frame.widths_m:
+            w.add_object(0, k, pixels=int((frame.instances == k).sum()), width_m=float("nan"), thin=True, label="rod")
+        w.commit()
+    path = export_coco(store, tmp_path / "out")
+    doc = json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in the export"))
+    assert doc["annotations"] and all(a["attributes"] == {"thin": True} for a in doc["annotations"])
+    assert sum(import_coco(open_store(tmp_path / "s.zarr", "a"), path).values()) == len(doc["annotations"])

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import time
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +15,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from depthkit.label import LabelError
-from depthkit.label.coco_read import CocoFrame, read_coco
+from depthkit.label.coco_read import MAX_JSON_DEPTH, CocoFrame, check_nesting, read_coco
 from depthkit.store import open_store
 from depthkit.store.schema import load_schema
 from tests.conftest import tree_digest
@@ -131,6 +134,14 @@ BAD: dict[str, tuple[str, Any, str]] = {
     "image height type": ("images.0.height", "27", "must be of type integer"),
     "thin not bool": ("annotations.2.attributes", {"thin": "false"}, "attributes.thin: must be of type boolean"),
     "category name": ("categories.0.name", ["wire"], "categories[0].name: must be of type string"),
+    # attributes: every number finite (JSON has no NaN), width_m a width (issue 29.15)
+    "width_m nan": ("annotations.2.attributes", {"width_m": float("nan")}, "annotation 3: attributes.width_m is NaN"),
+    "width_m inf": ("annotations.0.attributes", {"width_m": float("inf")}, "annotation 1: attributes.width_m is Inf"),
+    "other attribute -inf": ("annotations.1.attributes", {"rotation": float("-inf")}, "annotation 2: attributes.rota"),
+    "width_m negative": ("annotations.2.attributes", {"width_m": -0.5}, "annotation 3: attributes.width_m: is -0.5, "),
+    "width_m huge": ("annotations.2.attributes", {"width_m": 1e300}, "annotation 3: attributes.width_m: is 1e+300, a"),
+    "width_m string": ("annotations.2.attributes", {"width_m": "0.1"}, "attributes.width_m: must be of type number"),
+    "nan outside annotations": ("images.0.height", float("nan"), "images[0].height is NaN (not finite"),
     "images not list": ("images", {"id": 1}, "needs 'images' and 'annotations' lists"),
 }
 
@@ -209,3 +220,99 @@ def test_cli_one_line_store_unchanged(tmp_path: Path, case: str) -> None:
     obj = open_store(s).shard("rec").objects()
     assert obj["label"][obj["frame"] == 0].tolist() == ["wire"] and obj["thin"][obj["frame"] == 0].all()
     assert "wire" in obj["label"][obj["frame"] == 2].tolist() and not obj["thin"][obj["frame"] == 2].any()
+
+
+def test_nan_in_a_polygon_is_named_by_annotation(tmp_path: Path) -> None:
+    doc = good_doc()
+    doc["annotations"][2]["segmentation"] = [[1.0, 1.0, float("nan"), 1.0, 20.0, 5.0]]
+    with pytest.raises(LabelError, match=r"annotation 3: segmentation\[0\]\[2\] is NaN \(not finite"):
+        read_coco(write(tmp_path, json.dumps(doc)), (H, W), FRAMES, "store")
+
+
+def test_good_width_attribute_reads(tmp_path: Path) -> None:
+    doc = good_doc()
+    doc["annotations"][2]["attributes"] = {"thin": False, "width_m": 0.012, "occluded": False}
+    masks = read_coco(write(tmp_path, doc), (H, W), FRAMES, "store")
+    assert [thin for _, _, thin in masks[CocoFrame("rec", 2)]] == [False, False]
+
+
+def _dense(groups: int) -> str:
+    """A COCO-shaped file whose annotations are ``[[[[0]]]]`` groups: 4 lists per 10 bytes."""
+    return '{"images": [], "annotations": [' + ",".join(["[[[[0]]]]"] * groups) + "]}"
+
+
+def test_dense_brackets_refused_before_parsing_in_little_memory(tmp_path: Path) -> None:
+    """400k groups (4 MB) parse into well over 100 MB of lists; refused having used a few MB."""
+    path = write(tmp_path, _dense(400_000))
+    tracemalloc.start()
+    try:
+        t0 = time.perf_counter()
+        with pytest.raises(LabelError, match="lists and objects in the first") as info:
+            read_coco(path, (H, W), FRAMES, "store")
+        elapsed = time.perf_counter() - t0
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert str(info.value).startswith(f"{path}: not a readable COCO JSON file")
+    assert peak < 24e6, f"peak {peak / 1e6:.0f} MB"
+    assert elapsed < 2.0
+
+
+def test_nesting_deeper_than_coco_refused(tmp_path: Path) -> None:
+    doc = good_doc()
+    deep: Any = [0]
+    for _ in range(MAX_JSON_DEPTH):
+        deep = [deep]
+    doc["annotations"][0]["extra"] = deep
+    with pytest.raises(LabelError, match=f"nested deeper than {MAX_JSON_DEPTH}, at byte"):
+        read_coco(write(tmp_path, doc), (H, W), FRAMES, "store")
+    # brackets and escaped quotes inside strings are text, not nesting
+    doc = good_doc()
+    doc["categories"][0]["name"] = '\\"[[[[[[[[[[' + "{" * 40 + "\\"
+    doc["info"] = {"description": "[" * 5000}
+    assert read_coco(write(tmp_path, doc), (H, W), FRAMES, "store")
+
+
+def test_nesting_scan_carries_state_across_blocks(tmp_path: Path) -> None:
+    """A string full of brackets, split by the scan's block edges at every offset, is still text."""
+    for pad in (0, 1, 2, 3, 262_140, 262_141, 262_142, 262_143):
+        text = '{"a": "' + "x" * pad + '\\\\\\"' + "[" * 300_000 + '"}'
+        check_nesting(text.encode(), tmp_path / "f.json")
+    with pytest.raises(LabelError, match="nested deeper"):
+        check_nesting(('{"a": "' + "x" * 262_138 + '\\\\", "b": ' + "[" * 20 + "]" * 20 + "}").encode(), tmp_path)
+
+
+def test_file_over_the_cap_refused_unread(tmp_path: Path) -> None:
+    path = write(tmp_path, good_doc())
+    size = path.stat().st_size
+    assert read_coco(path, (H, W), FRAMES, "store", max_bytes=size)
+    with pytest.raises(LabelError, match=rf"is {size} bytes, more than the {size - 1} bytes allowed \(--max-json-mb\)"):
+        read_coco(path, (H, W), FRAMES, "store", max_bytes=size - 1)
+
+
+def test_devices_fifos_and_folders_refused(tmp_path: Path) -> None:
+    """``/dev/zero`` never ends and a fifo blocks: both are refused, not read."""
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    for path in (Path("/dev/zero"), fifo, tmp_path):
+        t0 = time.perf_counter()
+        with pytest.raises(LabelError, match="not a regular file"):
+            read_coco(path, (H, W), FRAMES, "store")
+        assert time.perf_counter() - t0 < 1.0
+
+
+def test_cli_max_json_mb(tmp_path: Path) -> None:
+    """``--max-json-mb`` lowers the cap: a file just over it is one line, the store unchanged."""
+    s = tmp_path / "s.zarr"
+    synthetic_store(s, "rec", n=3)
+    path = write(tmp_path, good_doc(270, 480))
+    cap_mb = (path.stat().st_size - 1) / 1e6
+    before = tree_digest(s)
+    r = runner.invoke(app, ["label", "import", str(s), str(path), "--max-json-mb", str(cap_mb)])
+    lines = [line for line in r.output.splitlines() if line.strip()]
+    assert r.exit_code == 2 and len(lines) == 1 and "--max-json-mb" in lines[0] and str(path) in lines[0], r.output
+    assert tree_digest(s) == before
+    r = runner.invoke(app, ["label", "import", str(s), "/dev/zero"])
+    assert r.exit_code == 2 and "/dev/zero: not a regular file" in r.output, r.output
+    r = runner.invoke(app, ["label", "import", str(s), str(path), "--max-json-mb", "1"])
+    assert r.exit_code == 0, r.output

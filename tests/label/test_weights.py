@@ -2,11 +2,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from depthkit.label import PROPOSED_LABEL, LabelError, WeightConfig, shard_weights, thin_instance_ids, thin_weights
+from depthkit.label.weights import pool_batch_weights
 from depthkit.store import open_store
 from tests.label.helpers import synthetic_store
 
@@ -125,3 +127,34 @@ def test_thin_instance_ids_per_frame() -> None:
     assert all(t.dtype == np.int64 for t in truth)
     with_props = thin_instance_ids(objects, 1, 4, include_proposals=True)
     assert [t.tolist() for t in with_props] == [[2], [4], [1]]
+
+
+def test_proposals_count_only_on_frames_without_ground_truth() -> None:
+    """`train sevae --proposals`: a frame a person labelled keeps exactly its labels."""
+    objects = {
+        "frame": np.array([0, 0, 1, 1, 2], np.int32),
+        "instance": np.array([1, 2, 3, 4, 5], np.uint16),
+        "thin": np.array([True, False, False, False, False]),
+        "label": np.array(["rod", PROPOSED_LABEL, "box", PROPOSED_LABEL, PROPOSED_LABEL], object),
+    }
+    plain = thin_instance_ids(objects, 0, 3, include_proposals=False)
+    with_props = thin_instance_ids(objects, 0, 3, include_proposals=True)
+    assert [t.tolist() for t in plain] == [[1], [], []]
+    # frame 0 (a thin label) and frame 1 (a labelled box, no thin object) ignore their proposals
+    assert [t.tolist() for t in with_props] == [[1], [], [5]]
+
+
+def test_batch_pooling_counts_the_thin_pixels_of_the_whole_batch() -> None:
+    """Two images with thin instances of 50 and 100 pixels: per image they weigh 6000/50 = 120
+    and 6000/100 = 60; pooled over the batch, as the authors' code does, both weigh 6000/150."""
+    inst = np.zeros((2, 20, 20), dtype=np.uint16)
+    inst[0, :10, :5] = 1  # 50 pixels
+    inst[1, :10, :10] = 1  # 100 pixels
+    per_image = thin_weights(inst, [[1], [1]])
+    assert per_image[0].max() == 120.0 and per_image[1].max() == 60.0
+    pooled = pool_batch_weights(per_image)
+    assert np.all(pooled[inst == 1] == 40.0) and np.all(pooled[inst == 0] == 1.0)
+    assert pool_batch_weights(per_image, area_scale=4.0).max() == 15.0  # 6000/600 is below nu_min
+    torch_pooled = pool_batch_weights(torch.from_numpy(per_image))
+    assert torch.equal(torch_pooled, torch.from_numpy(pooled))
+    assert np.all(pool_batch_weights(np.ones((2, 3, 3), np.float32)) == 1.0)  # no thin pixels

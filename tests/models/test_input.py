@@ -91,3 +91,23 @@ def test_batches_go_to_the_device_at_the_model_size() -> None:
     d, v, w = batch_to_input(batch, (4, 5), torch.device("cpu"))
     assert d.shape == v.shape == w.shape == (2, 1, 4, 5)
     np.testing.assert_array_equal(d.numpy(), resize_input(batch["depth"], batch["valid"], batch["weight"], (4, 5))[0])
+
+
+@pytest.mark.parametrize("size", [(2, 3), (3, 4)])  # equal footprints (pooling) and unequal ones
+def test_a_dropped_rod_pixel_beside_valid_background_weighs_as_background(size: tuple[int, int]) -> None:
+    """Weights come from valid pixels only: a rod pixel the sensor dropped must not turn the
+    background pixel that wins its footprint into a thin-weighted one."""
+    depth = torch.full((1, 1, 4, 6), 0.8)
+    valid = torch.ones_like(depth, dtype=torch.bool)
+    weight = torch.ones_like(depth)
+    weight[..., 1] = 50.0  # a one-pixel-wide rod at column 1 ...
+    valid[..., 1] = False  # ... that the sensor dropped everywhere
+    depth[~valid] = 0.0
+    d, v, w = resize_input(depth, valid, weight, size)
+    assert torch.all(v) and torch.allclose(d, torch.tensor(0.8))
+    assert torch.all(w == 1.0)
+    valid[0, 0, 0, 1] = True  # one rod pixel kept: its footprint is thin again
+    depth[0, 0, 0, 1] = 0.2
+    d, v, w = resize_input(depth, valid, weight, size)
+    assert int((w > 1).sum()) == 1 and float(w.max()) == 50.0
+    assert float(d[w > 1]) == pytest.approx(0.2)

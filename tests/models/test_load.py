@@ -54,3 +54,23 @@ def test_cpn_checkpoints_load_and_are_told_apart(tmp_path: Path) -> None:
     assert checkpoint_kind(tmp_path / "junk.pt") is None
     with pytest.raises(InputError, match="not a depthkit sevae checkpoint"):
         load_model(path)
+
+
+def test_a_checkpoint_from_before_the_papers_grids_loads_with_its_own(tmp_path: Path) -> None:
+    """A 135x240 seVAE trained when the grids shrank with the input (3.75 M parameters) is
+    read back as trained; one whose weights fit neither network is told in one line."""
+    torch.manual_seed(0)
+    old = SeVAE(135, 240, grids="strided")
+    legacy = {"size": "135x240", "vanilla": False, "latent_dim": 128}  # model_config without grids
+    path = save_checkpoint(tmp_path / "old.pt", {"model_config": legacy, "model": old.state_dict()})
+    model, got = load_model(path)
+    assert got.grids == "strided" and model.geometry.code_grid == (1, 2)
+    x = torch.rand(1, 1, 135, 240)
+    assert torch.equal(model.encode(x), old.eval().encode(x))
+    new = save_checkpoint(
+        tmp_path / "new.pt", {"model_config": SeVAEModelConfig("135x240").to_dict(), "model": _weights()}
+    )
+    assert load_model(new)[1].grids == "paper"
+    wrong = {"model_config": {**legacy, "grids": "paper"}, "model": old.state_dict()}
+    with pytest.raises(InputError, match="weights do not fit"):
+        load_model(save_checkpoint(tmp_path / "wrong.pt", wrong))

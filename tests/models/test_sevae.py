@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -53,8 +54,31 @@ def test_eval_mode_is_deterministic_and_uses_mu() -> None:
 
 
 def test_unsupported_size_is_an_input_error() -> None:
-    with pytest.raises(InputError):
-        geometry_for(20, 20)
+    for size in ((20, 20), (540, 960)):  # too small to reach the paper's grids, and larger than the paper
+        with pytest.raises(InputError, match="not supported"):
+            geometry_for(*size)
+
+
+@pytest.mark.parametrize("size", [(270, 480), (135, 240)])
+def test_every_size_keeps_the_papers_grids_and_parameters(size: tuple[int, int]) -> None:
+    """The half-size network is the paper's at half size: 2304 features into the dense layer,
+    a 9x15 decoder start and 11.6 M parameters (not 256 features, 4x8 and 3.75 M)."""
+    model = SeVAE(*size)
+    g = model.geometry
+    assert g.code_grid == (3, 6) and g.flat == 2304 and g.decoder_grid == (9, 15)
+    x = torch.rand(1, 1, *size)
+    assert model.encoder.features(x).flatten(1).shape == (1, 2304)
+    assert model(x)[0].shape == x.shape
+    assert sum(p.numel() for p in model.parameters()) == pytest.approx(11.57e6, rel=1e-3)
+
+
+def test_strided_grids_rebuild_the_network_checkpoints_had_before() -> None:
+    g = geometry_for(135, 240, "strided")
+    assert g.code_grid == (1, 2) and g.decoder_grid == (4, 8)
+    assert g.output_padding == ((0, 0), (1, 0), (2, 0), (0, 1), (1, 0))
+    model = SeVAE(135, 240, grids="strided")
+    assert model(torch.rand(1, 1, 135, 240))[0].shape == (1, 1, 135, 240)
+    assert geometry_for(270, 480, "strided") == replace(geometry_for(270, 480), grids="strided")
 
 
 def test_parse_size() -> None:

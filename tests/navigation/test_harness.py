@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from depthkit.navigation import NavConfig, fly_course, geometry_scorer, ignore_obstacles_scorer
 from depthkit.sim.render import Renderer
@@ -79,7 +80,9 @@ def test_evaluate_writes_table_and_pictures(tmp_path) -> None:
     assert len(table) == 1 and table[0]["runs"] == 1
     assert table[0]["success_pct"] in (0.0, 100.0)
     assert (tmp_path / "table.md").read_text().startswith("| method | sparse |")
-    assert len(list((tmp_path / "runs").glob("*.png"))) == 1
+    (picture,) = (tmp_path / "runs").glob("*.png")
+    with Image.open(picture) as im:  # the course from above, axes in metres, the title above the map
+        assert im.size[0] == 1500 and im.text["Title"].startswith("oracle, sparse course, run 0: ")
     (line,) = (tmp_path / "runs.jsonl").read_text().splitlines()
     assert json.loads(line)["outcome"] in ("success", "collision", "timeout")
     again = evaluate_nav(

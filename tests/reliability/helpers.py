@@ -38,11 +38,14 @@ def error_line(r: Result) -> str:
     return lines[0]
 
 
-def sevae_checkpoint(path: Path, *, size: str = "135x240", weights_size: tuple[int, int] = MODEL_SIZE) -> Path:
-    """An untrained seVAE checkpoint, as `train sevae` writes it."""
+def sevae_checkpoint(
+    path: Path, *, size: str = "135x240", weights_size: tuple[int, int] = MODEL_SIZE, grids: str = "paper"
+) -> Path:
+    """An untrained seVAE checkpoint, as `train sevae` writes it (`grids`: its weights' network)."""
     torch.manual_seed(0)
     config = SeVAEConfig(store="unused.zarr", out=str(path.parent), size=size).to_json()
-    return save_checkpoint(path, {"epoch": 0, "config": config, "model": SeVAE(*weights_size).state_dict()})
+    model = SeVAE(*weights_size, grids=grids)
+    return save_checkpoint(path, {"epoch": 0, "config": config, "model": model.state_dict()})
 
 
 def cpn_checkpoint(path: Path, **state: Any) -> Path:

@@ -135,7 +135,7 @@ def _cpn_config(**changes: int) -> dict[str, int]:
 CASES: dict[str, tuple[str, Case]] = {
     "bag truncated": ("frames", _bag(bags.truncated, "unreadable or corrupt")),
     "bag corrupt": ("frames", _bag(bags.corrupt, "unreadable or corrupt")),
-    "bag not a bag": ("frames", _bag(bags.not_a_bag, "unreadable or corrupt")),
+    "bag not a bag": ("frames", _bag(bags.not_a_bag, "not a ROS bag, MCAP or realsense-viewer recording")),
     "mcap truncated": ("frames", _bag(bags.truncated_mcap, "unreadable or corrupt")),
     "bag empty": ("frames", _bag(bags.empty, "recording is empty")),
     "bag unknown encoding": ("frames", _bag(bags.unknown_encoding, "unsupported depth encoding")),
@@ -163,7 +163,8 @@ CASES: dict[str, tuple[str, Case]] = {
     "checkpoint config not a dict": ("labels", _ckpt(lambda t: _edited(t, config=[1, 2]), "malformed 'config'")),
     "checkpoint wrong size": (
         "labels",
-        _ckpt(lambda t: sevae_checkpoint(t / "w.pt", size="270x480"), "weights do not fit"),
+        # the 3.75 M network of 135x240 (strided grids) under a 270x480 config
+        _ckpt(lambda t: sevae_checkpoint(t / "w.pt", size="270x480", grids="strided"), "weights do not fit"),
     ),
     "checkpoint huge size": (
         "labels",

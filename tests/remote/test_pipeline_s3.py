@@ -135,7 +135,11 @@ def test_split_and_exports_are_equal(both: Both) -> None:
     for image in coco[1]["images"]:
         paths = [work / side / "coco" / "images" / image["file_name"] for side in sides]
         assert paths[0].read_bytes() == paths[1].read_bytes(), image["file_name"]
-    assert (work / "remote" / "preview.png").read_bytes() == (work / "local" / "preview.png").read_bytes()
+    # the same pixels (the PNG's title names each its own store)
+    from PIL import Image
+
+    previews = [np.asarray(Image.open(work / side / "preview.png")) for side in sides]
+    assert np.array_equal(previews[0], previews[1])
     a_val, b_val = (dict(_arrays(zarr.open_group(work / side / "val.zarr", mode="r"))) for side in sides)
     assert sorted(a_val) == sorted(b_val) and b_val
     for name, arr in b_val.items():

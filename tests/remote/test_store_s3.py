@@ -375,3 +375,25 @@ def test_racing_rewrites_of_one_shard_never_interleave() -> None:
     values = np.asarray(store.shard("rec").array(LATENT_ARRAY)[:])
     assert len(np.unique(values)) == 1 and int(values[0, 0]) in done
     assert store.unfinished() == []
+
+
+# -- migration ---------------------------------------------------------------------------------
+def test_a_format_2_store_at_an_s3_url_migrates_in_place(s3: S3Server) -> None:
+    from depthkit.errors import StoreVersionError
+    from depthkit.store.commit import group_attrs, write_group_attrs
+
+    url, store = _new(s3)
+    write_shard(store, "rec", 70, np.random.default_rng(5))
+    expected = _open(s3, url).shard("rec").digests
+    zs = store.group.store
+    write_group_attrs(
+        zs, "shards/rec", {k: v for k, v in (group_attrs(zs, "shards/rec") or {}).items() if k != "digests"}
+    )
+    store.group.attrs["depthkit"] = dict(store.group.attrs["depthkit"]) | {"version": 2}  # as format 2 wrote it
+    with pytest.raises(StoreVersionError, match="depthkit migrate"):
+        _open(s3, url)
+    r = CliRunner().invoke(app, ["migrate", url, *_opts(s3)])
+    assert r.exit_code == 0 and "migrated from version 2" in r.output, r.output
+    assert _open(s3, url).shard("rec").digests == expected
+    r = CliRunner().invoke(app, ["check", url, "--deep", *_opts(s3)])
+    assert r.exit_code == 0, r.output

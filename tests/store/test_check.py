@@ -13,7 +13,7 @@ from cli.main import app
 from depthkit.store import create_store
 from depthkit.store.check import check_store
 from tests.conftest import tree_digest
-from tests.store.test_integrity import _flip, _index, _shard_file
+from tests.store.test_integrity import _flip, _index, _shard_file, reseal
 from tests.store.test_store import write_shard
 
 runner = CliRunner()
@@ -84,6 +84,7 @@ def test_deep_checks_instance_rows_and_the_depth_valid_invariant(store_path: Pat
     i = np.asarray(inst[:])
     i[3, 0, 0] = 7
     inst[:] = i
+    reseal(store_path, "two")  # as if a faulty writer had committed these arrays
     problems = {row.path: row.problems for row in check_store(store_path, deep=True).rows}
     assert problems["shards/two"] == [
         "depth: frame 2 is not 0 exactly where valid is false",

@@ -14,6 +14,8 @@ from cli.main import app
 from depthkit.errors import InputError
 from depthkit.store import create_store, open_store
 from depthkit.store.gc import gc_store, parse_age
+from depthkit.store.heartbeat import TTL_S
+from depthkit.store.staging import heartbeat_of
 from tests.store.test_store import INTR, SHA, write_shard
 
 
@@ -34,6 +36,11 @@ def _killed_writer(store_path: Path) -> str:
     writer._flush()
     writer._pool.shutdown(wait=True)
     assert writer._staging_path is not None
+    heartbeat = heartbeat_of(writer._staging_path)
+    assert heartbeat is not None
+    heartbeat.abandon()  # its process died: no one renews it any more
+    stale = time.time() - TTL_S - 1
+    os.utime(store_path / heartbeat.key, (stale, stale))
     return writer._staging_path.name
 
 
@@ -66,7 +73,27 @@ def test_bad_ages(text: str) -> None:
         parse_age(text)
 
 
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("99999999999999999999d", "longer than 36500 days"),
+        ("9" * 400, "longer than 36500 days"),  # beyond a float: inf
+        ("36501d", "longer than 36500 days"),
+        ("1h1h", "each unit at most once"),
+        ("nan", "expected an age"),
+        ("inf", "expected an age"),
+    ],
+)
+def test_absurd_ages_are_one_line(tmp_path: Path, text: str, fragment: str) -> None:
+    path = tmp_path / "s.zarr"
+    create_store(path, height=36, width=64)
+    result = CliRunner().invoke(app, ["gc", str(path), "--older-than", text])
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and "Traceback" not in result.output, result.output
+    assert lines[0].startswith("error: --older-than") and fragment in lines[0] and len(lines[0]) < 120, lines[0]
+
+
 def test_ages() -> None:
-    assert [parse_age(t).total_seconds() for t in ("0s", "15m", "1h30m", "2d", "1w", "1.5h")] == [
-        0, 900, 5400, 172800, 604800, 5400,
+    assert [parse_age(t).total_seconds() for t in ("0s", "15m", "1h30m", "2d", "1w", "1.5h", "36500d")] == [
+        0, 900, 5400, 172800, 604800, 5400, 36500 * 86400,
     ]  # fmt: skip

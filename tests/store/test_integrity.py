@@ -10,9 +10,11 @@ import zarr
 from typer.testing import CliRunner
 
 from cli.main import app
-from depthkit.errors import CorruptDataError
+from depthkit.errors import CorruptDataError, StoreError
 from depthkit.store import create_store, open_store
 from depthkit.store.blocks import checksummed, read_encoded_block
+from depthkit.store.check import check_store
+from depthkit.store.digests import block_digests, place, shard_digests
 from tests.store.test_store import write_shard
 
 runner = CliRunner()
@@ -33,6 +35,19 @@ def _flip(path: Path, offset: int, mask: int = 0x10) -> None:
     raw = bytearray(path.read_bytes())
     raw[offset] ^= mask
     path.write_bytes(bytes(raw))
+
+
+def reseal(store_path: Path, shard: str, root: str = "shards") -> None:
+    """Record shard `shard`'s digests anew, as a writer committing its arrays as they are now would."""
+    group = zarr.open_group(str(store_path / root / shard), mode="r+")
+    group.attrs["depthkit"] = dict(group.attrs["depthkit"]) | {"digests": shard_digests(group, root, shard)}
+
+
+def _swap(a: Path, b: Path) -> None:
+    tmp = a.with_name(a.name + ".swap")
+    a.rename(tmp)
+    b.rename(a)
+    tmp.rename(b)
 
 
 @pytest.fixture
@@ -145,3 +160,114 @@ def test_loader_worker_processes_report_the_frame_in_one_line(store_path: Path) 
             pass
     message = str(info.value)
     assert "\n" not in message and message.startswith(f"{store_path}/shards/rec/depth: frame 67 is damaged")
+
+
+# -- digests: every file bound to its shard, array and block ------------------------------------
+@pytest.fixture
+def two_shards(tmp_path: Path, rng) -> Path:
+    path = tmp_path / "two.zarr"
+    store = create_store(path, height=24, width=32)
+    write_shard(store, "a", 70, rng)
+    write_shard(store, "b", 70, rng)
+    return path
+
+
+def test_commit_records_a_digest_for_every_block_of_every_array(two_shards: Path) -> None:
+    shard = open_store(two_shards).shard("a")
+    assert sorted(shard.digests) == shard.stored_arrays()
+    assert {"depth", "valid", "instances", "color", "timestamp_ns", "objects/label"} <= set(shard.digests)
+    assert len(shard.digests["depth"]) == 2 and len(shard.digests["timestamp_ns"]) == 1  # 70 frames: 2 zarr shards
+    group = zarr.open_group(str(two_shards / "shards" / "a"), mode="r")
+    assert shard_digests(group, "shards", "a") == shard.digests  # what check recomputes from the indexes
+    depth = group["depth"]
+    assert isinstance(depth, zarr.Array)
+    assert block_digests(depth, place("shards", "b", "depth")) != shard.digests["depth"]  # bound to the shard
+    assert block_digests(depth, place("shards", "a", "valid")) != shard.digests["depth"]  # and to the array
+
+
+@pytest.mark.parametrize(
+    ("first", "second"),
+    [("a/depth", "b/depth"), ("a/depth", "a/instances"), ("a/valid", "a/instances")],
+    ids=["depth between shards", "depth with instances", "valid with instances"],
+)
+def test_swapped_files_are_named_by_every_read_path(two_shards: Path, first: str, second: str) -> None:
+    base = two_shards / "shards"
+    _swap(base / first / "c" / "0" / "0" / "0", base / second / "c" / "0" / "0" / "0")
+    shard = open_store(two_shards).shard("a")
+    name = first.split("/")[1]
+    where = f"{two_shards}/shards/a/{name}: frames 0-63 are not this array's data"
+    with pytest.raises(CorruptDataError, match=f"{two_shards}/shards/a/{name}: frame"):  # bool bytes: no uint16
+        shard.read([name])
+    with pytest.raises(CorruptDataError, match=where):
+        shard.read_block([name], 0)
+    with pytest.raises(CorruptDataError, match=where):
+        open_store(two_shards).shard("a").read_encoded_block([name], 0)
+    shard.read_block([name], 1)  # the other zarr shard is its own
+    report = check_store(two_shards)
+    assert not report.ok and f"{name}: frames 0-63 are not this array's data" in report.table()
+
+
+def test_a_deleted_frame_file_is_damage_not_zeros(two_shards: Path) -> None:
+    (two_shards / "shards" / "a" / "instances" / "c" / "1" / "0" / "0").unlink()
+    shard = open_store(two_shards).shard("a")
+    with pytest.raises(CorruptDataError, match="shards/a/instances: frames 64-69 are not this array's data"):
+        shard.read(["instances"], 60, 70)
+    with pytest.raises(CorruptDataError, match="shards/a/instances: frames 64-69"):
+        shard.read_block(["instances"], 1)
+    assert shard.read(["instances"], 0, 64)["instances"].shape == (64, 24, 32)
+
+
+def test_a_deleted_objects_file_or_table_is_damage(two_shards: Path) -> None:
+    import shutil
+
+    (two_shards / "shards" / "a" / "objects" / "label" / "c" / "0").unlink()
+    with pytest.raises(CorruptDataError, match="shards/a/objects/label: chunk"):
+        open_store(two_shards).shard("a").objects()
+    shutil.rmtree(two_shards / "shards" / "b" / "objects")
+    with pytest.raises(CorruptDataError, match="shards/b/objects: is missing"):
+        open_store(two_shards).shard("b").objects()
+
+
+def test_arrays_are_checked_against_the_attributes_before_any_read(two_shards: Path) -> None:
+    import json
+
+    meta = two_shards / "shards" / "a" / "zarr.json"
+    doc = json.loads(meta.read_text())
+    doc["attributes"]["depthkit"]["n_frames"] = 80
+    meta.write_text(json.dumps(doc))
+    base = two_shards / "shards" / "b"
+    (base / "depth").rename(base / "swap")
+    (base / "valid").rename(base / "depth")
+    (base / "swap").rename(base / "valid")
+    store = open_store(two_shards)
+    with pytest.raises(StoreError, match=r"shards/a: depth has shape \(70, 24, 32\), expected \(80, 24, 32\)"):
+        store.shard("a").read_block(["depth"], 0)
+    with pytest.raises(StoreError, match="shards/b: depth is bool, expected uint16"):
+        store.shard("b").read(["depth"], 0, 1)
+    with pytest.raises(StoreError, match="shards/b: valid is uint16, expected bool"):
+        store.shard("b").read_encoded_block(["valid"], 0)
+
+
+def test_loader_refuses_a_swapped_file(two_shards: Path) -> None:
+    pytest.importorskip("torch")
+    from depthkit.data import StoreDataset
+
+    base = two_shards / "shards"
+    _swap(base / "a" / "depth" / "c" / "1" / "0" / "0", base / "b" / "depth" / "c" / "1" / "0" / "0")
+    ds = StoreDataset(two_shards, split=None)
+    ds[0]
+    with pytest.raises(CorruptDataError, match="shards/a/depth: frames 64-69 are not this array's data"):
+        ds[65]
+
+
+def test_rewritten_shards_keep_matching_digests(two_shards: Path) -> None:
+    from depthkit.store.staging import rewrite_shard
+    from depthkit.store.writer import write_objects
+
+    store = open_store(two_shards, "a")
+    table = store.shard("a").objects()
+    with rewrite_shard(store, "a", {"objects"}, "relabel") as rewrite:
+        write_objects(rewrite.group, {c: v[:5] for c, v in table.items()})
+    shard = open_store(two_shards).shard("a")
+    assert len(shard.objects()["frame"]) == 5
+    assert check_store(two_shards).ok

@@ -1,4 +1,5 @@
-"""Format 1 stores (frames without checksums) upgrade to format 2 with the same pixels."""
+"""Older stores upgrade to the current format with the same pixels: format 1 (frames
+without checksums) through 2, format 2 (no digests) to 3."""
 
 from __future__ import annotations
 
@@ -29,9 +30,21 @@ def make_v1_store(path: Path, rng: np.random.Generator, monkeypatch: pytest.Monk
         data = {"a": write_shard(store, "a", 70, rng), "b": write_shard(store, "b", 3, rng, color=False)}
         ep = write_shard(store, "ep", 5, rng, color=False, root="episodes")
         data["ep"] = ep
+    strip_digests(path)
     g = zarr.open_group(str(path), mode="r+")
     g.attrs["depthkit"] = dict(g.attrs["depthkit"]) | {"version": 1}
     return data
+
+
+def strip_digests(path: Path) -> None:
+    """Every shard's attributes as formats before 3 wrote them: without digests."""
+    for root in ("shards", "episodes"):
+        if not (path / root).is_dir():
+            continue
+        for sid, g in zarr.open_group(str(path / root), mode="r").groups():
+            attrs = dict(g.attrs["depthkit"])
+            attrs.pop("digests", None)
+            zarr.open_group(str(path / root / sid), mode="r+").attrs["depthkit"] = attrs
 
 
 def test_v1_store_is_refused_then_migrated(tmp_path: Path, rng, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -44,8 +57,8 @@ def test_v1_store_is_refused_then_migrated(tmp_path: Path, rng, monkeypatch: pyt
     expect_obj = {c: np.asarray(a[...]) for c, a in before["a"]["objects"].arrays()}  # type: ignore[union-attr]
     with pytest.raises(StoreVersionError, match="depthkit migrate"):
         open_store(path)
-    assert migrate(path) == [1]
-    assert store_version(path) == VERSION == 2
+    assert migrate(path) == [1, 2]
+    assert store_version(path) == VERSION == 3
     store = open_store(path)
     for sid in ("a", "b"):
         shard = store.shard(sid)
@@ -83,7 +96,7 @@ def test_interrupted_migration_is_resumed(tmp_path: Path, rng, monkeypatch: pyte
         migrate(path)
     assert store_version(path) == 1
     monkeypatch.setattr(migrate_module, "_checksum_shard", real)
-    assert migrate(path) == [1]
+    assert migrate(path) == [1, 2]
     report = check_store(path, deep=True)
     assert report.ok and [r.path for r in report.rows] == ["shards/a", "shards/b", "episodes/ep"], report.table()
 
@@ -102,3 +115,57 @@ def test_cli_refuses_then_migrates(tmp_path: Path, rng, monkeypatch: pytest.Monk
     assert r.exit_code == 0 and "migrated from version 1" in r.output
     r = runner.invoke(app, ["check", str(path), "--deep"])
     assert r.exit_code == 0, r.output
+
+
+def make_v2_store(path: Path, rng: np.random.Generator) -> dict[str, dict[str, list[str]]]:
+    """A store as format 2 wrote it (no digests, ``version: 2``); returns the digests format 3 records."""
+    store = create_store(path, height=20, width=28)
+    write_shard(store, "a", 70, rng)
+    write_shard(store, "b", 3, rng, color=False)
+    write_shard(store, "ep", 5, rng, color=False, root="episodes")
+    opened = open_store(path)
+    digests = {sid: opened.shard(sid).digests for sid in ("a", "b")} | {"ep": opened.shard("ep", "episodes").digests}
+    strip_digests(path)
+    g = zarr.open_group(str(path), mode="r+")
+    g.attrs["depthkit"] = dict(g.attrs["depthkit"]) | {"version": 2}
+    return digests
+
+
+def _data_files(path: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(path)): p.read_bytes() for p in path.rglob("*") if p.is_file() and p.name != "zarr.json"}
+
+
+def test_v2_store_is_refused_then_migrated_by_recording_digests(tmp_path: Path, rng) -> None:
+    path = tmp_path / "v2.zarr"
+    expected = make_v2_store(path, rng)
+    files = _data_files(path)
+    with pytest.raises(StoreVersionError, match=f"run 'depthkit migrate {path}'"):
+        open_store(path)
+    assert migrate(path) == [2]
+    assert store_version(path) == VERSION == 3
+    store = open_store(path)
+    assert {sid: store.shard(sid).digests for sid in ("a", "b")} == {k: expected[k] for k in ("a", "b")}
+    assert store.shard("ep", "episodes").digests == expected["ep"]
+    assert _data_files(path) == files  # only the attributes changed
+    assert store.stale_staging() == [] and store.parked() == []
+    report = check_store(path, deep=True)
+    assert report.ok, report.table()
+    digest = tree_digest(path)
+    assert migrate(path) == [] and tree_digest(path) == digest
+
+
+def test_files_swapped_after_migration_are_found(tmp_path: Path, rng) -> None:
+    path = tmp_path / "v2.zarr"
+    make_v2_store(path, rng)
+    migrate(path)
+    a, b = (path / "shards" / sid / "valid" / "c" / "0" / "0" / "0" for sid in ("a", "b"))
+    a.rename(a.with_name("x"))
+    b.rename(a)
+    a.with_name("x").rename(b)
+    rows = {r.path: r.problems for r in check_store(path).rows}
+    assert rows["shards/a"] == [
+        "valid: frames 0-63 are not this array's data (digest mismatch: file swapped, replaced or missing)"
+    ]
+    assert rows["shards/b"] == [
+        "valid: frames 0-2 are not this array's data (digest mismatch: file swapped, replaced or missing)"
+    ]

@@ -109,4 +109,4 @@ def test_cli_rejects_a_zero_validation_interval(tiny_store: Path, tmp_path: Path
     r = CliRunner().invoke(
         _app(), ["train", "sevae", str(tiny_store), "--out", str(tmp_path / "z"), "--epochs", "1", "--val-every", "0"]
     )
-    assert r.exit_code == 2 and "invalid val_every: 0 is less than the minimum of 1" in r.output
+    assert r.exit_code == 2 and "--val-every must be at least 1, got 0" in r.output

@@ -73,7 +73,7 @@ def test_eval_encode_and_export_commands(tiny_store: Path, trained: TrainResult,
     shutil.copytree(tiny_store, store)
     res = runner.invoke(_app(), ["encode", str(store), "--checkpoint", str(trained.checkpoint)])
     assert res.exit_code == 0, res.output
-    assert res.output.count("latents") == 4
+    assert "latents of 32 frames in 4 shards" in res.output  # one line for the whole store
     res = runner.invoke(_app(), ["export-model", str(trained.checkpoint), str(tmp_path / "enc.onnx")])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "enc.onnx").is_file() and "max |onnx - torch|" in res.output

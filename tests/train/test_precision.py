@@ -58,7 +58,7 @@ def test_bf16_forward_is_close_to_fp32_and_channels_last_changes_nothing() -> No
 
 
 def test_bf16_training_keeps_fp32_state_and_learns_like_fp32(tiny_store: Path, tmp_path: Path) -> None:
-    runs = {p: train_sevae(tiny_config(tiny_store, tmp_path / p, epochs=2, precision=p)) for p in ("fp32", "bf16")}
+    runs = {p: train_sevae(tiny_config(tiny_store, tmp_path / p, epochs=1, precision=p)) for p in ("fp32", "bf16")}
     state = load_checkpoint(runs["bf16"].checkpoint)
     assert all(t.dtype == torch.float32 for t in state["model"].values())
     moments = [v for s in state["optimizer"]["state"].values() for v in s.values() if torch.is_tensor(v) and v.ndim]

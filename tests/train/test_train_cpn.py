@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -19,6 +20,7 @@ from depthkit.store import create_store, open_store
 from depthkit.store import format as fmt
 from depthkit.train import TrainResult
 from depthkit.train.cpn import CPNTrainConfig, roc_auc, step_metrics, train_cpn
+from depthkit.train.curves import CHART_SIZE
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +52,9 @@ def test_cpn_on_latents_trains_stores_latents_and_resumes(
     straight = train_cpn(CPNTrainConfig(out=str(tmp_path / "a"), epochs=2, **base))  # type: ignore[arg-type]
     for name in ("config.json", "metrics.csv", "loss.png", "last.pt", "best.pt"):
         assert (straight / name).is_file(), name
+    with Image.open(straight / "val_steps.png") as im:  # BCE, precision, recall, F1, ROC-AUC per step
+        assert im.size == (CHART_SIZE[1], CHART_SIZE[0])
+        assert im.text["Title"] == "CPN validation metrics per horizon step, epoch 2"
     store = open_store(store_path)
     for sid in store.shard_ids(fmt.EPISODES):
         shard = store.shard(sid, fmt.EPISODES)
@@ -62,6 +67,7 @@ def test_cpn_on_latents_trains_stores_latents_and_resumes(
     assert all(torch.equal(a[k], b[k]) for k in a)
     model, state = load_cpn(straight / "best.pt")
     assert state["epoch"] >= 1 and not state["end_to_end"]
+    assert state["latent_precision"] == "fp32"  # the episode latents' own, which flights encode at
     out = model(torch.zeros(3, 128), torch.zeros(3, 6), torch.zeros(3, 15, 4))
     assert out.shape == (3, 15)
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -16,6 +17,7 @@ from depthkit.models.checkpoint import load_checkpoint
 from depthkit.models.load import load_model
 from depthkit.store.schema import validate
 from depthkit.train import TrainingError, TrainResult, train_sevae
+from depthkit.train.distributed import Ranks
 from tests.train.conftest import tiny_config
 
 
@@ -121,3 +123,42 @@ def test_resume_is_exact_with_loader_workers(tiny_store: Path, tmp_path: Path) -
     b = load_checkpoint(resumed.checkpoint)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert straight.metrics[1]["train_loss"] == resumed.metrics[1]["train_loss"]
+
+
+def test_batch_weights_and_a_cosine_schedule_are_recorded_and_followed(tiny_store: Path, tmp_path: Path) -> None:
+    """``--weights batch`` (the authors' code's pooling) trains and is kept in config.json; the
+    rate warms up, then falls along the cosine (metrics keep the last step's)."""
+    from depthkit.train.schedule import lr_at
+
+    cfg = tiny_config(tiny_store, tmp_path / "run", batch=4, weights="batch", lr_schedule="cosine", warmup=1)
+    res = train_sevae(cfg)
+    saved = json.loads((res.run / "config.json").read_text())
+    validate(saved, "sevae-config.schema.json", None, "config.json")
+    assert (saved["weights"], saved["lr_schedule"], saved["warmup"]) == ("batch", "cosine", 1)
+    steps = 4  # 16 training frames, batch 4
+    assert res.metrics[0]["lr"] == pytest.approx(lr_at(steps - 1, steps, 1e-4, "cosine", 1)) == pytest.approx(2.5e-5)
+    assert res.metrics[0]["train_loss"] > 0
+    with pytest.raises(DepthkitError, match="weights"):
+        train_sevae(tiny_config(tiny_store, tmp_path / "bad", weights="pooled"))
+    with pytest.raises(DepthkitError, match="lr_schedule"):
+        train_sevae(tiny_config(tiny_store, tmp_path / "bad", lr_schedule="step"))
+    assert not (tmp_path / "bad").exists()
+
+
+def test_non_finite_or_absurd_rates_are_refused_before_the_run_exists(tiny_store: Path, tmp_path: Path) -> None:
+    """lr=inf or NaN (and one beyond float32, which torch's Adam cannot take) is refused
+    before the run folder exists, rather than training weights into inf."""
+    for lr in (math.inf, math.nan, 1e39):
+        with pytest.raises(InputError, match="lr"):
+            train_sevae(tiny_config(tiny_store, tmp_path / "refused", lr=lr))
+    assert not (tmp_path / "refused").exists()
+
+
+def test_weights_that_became_non_finite_are_never_saved() -> None:
+    """The check `train_sevae` and `train_cpn` make before each checkpoint."""
+    ranks = Ranks(0, 1, 0, torch.device("cpu"))
+    model = torch.nn.Linear(2, 2)
+    assert ranks.finite_weights(model)
+    with torch.no_grad():
+        model.weight[0, 0] = math.inf
+    assert not ranks.finite_weights(model)

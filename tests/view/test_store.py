@@ -7,9 +7,11 @@ import pytest
 
 from depthkit import viz
 from depthkit.label.weights import WeightConfig
+from depthkit.store.store import open_store
 from depthkit.view import read_rrd, view_store
 from depthkit.view.errors import ViewError
 from depthkit.view.store import heat_scale, weight_heat, weight_levels
+from tests.view.conftest import add_shard
 
 CAM = "/shards/cam/camera"
 
@@ -93,3 +95,19 @@ def test_bad_selections_are_one_clear_error(view_store_path: Path, tmp_path: Pat
     with pytest.raises(ViewError, match="has no collision episodes"):
         view_store(view_store_path, tmp_path / "v.rrd", episodes="all")
     assert not (tmp_path / "v.rrd").exists() and not (tmp_path / "v.txt").exists()
+
+
+@pytest.mark.parametrize(("frames", "shard"), [("0", "cam"), ("0:1", "cam"), (None, "one")])
+def test_frame_0_alone_in_its_block_is_written(
+    view_store_path: Path, tmp_path: Path, frames: str | None, shard: str
+) -> None:
+    """Frame 0 as the only wanted frame of its zarr shard: `--frames 0`, `0:1`, a one-frame shard."""
+    if shard == "one":
+        add_shard(open_store(view_store_path, mode="a"), "one", 1, color=True)
+    out = tmp_path / "v.rrd"
+    summary = view_store(view_store_path, out, shards=[shard], frames=frames)
+    assert summary.frames == {shard: 1}
+    t = read_rrd(out, "frame")
+    assert t.rows(f"/shards/{shard}/camera/depth", "DepthImage:buffer") == [0]
+    depth = t.image(f"/shards/{shard}/camera/depth", "DepthImage", 0)
+    assert depth[5, 40] == 1000 and depth[0, 0] == 0

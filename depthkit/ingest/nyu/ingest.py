@@ -32,13 +32,13 @@ import numpy as np
 
 from depthkit.errors import DepthkitError
 from depthkit.geometry import Fit, Intrinsics, fit_frame, fit_intrinsics
-from depthkit.ingest.common import FAR_MODES, Far, apply_far
+from depthkit.ingest.common import FAR_MODES, Far, apply_far, valid_depth
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.nyu.mat import VALID_COLS, VALID_ROWS, LabeledFile, RawFrame, parse_frames, read_splits
 from depthkit.label.width import measure_width_m
 from depthkit.progress import make_progress
 from depthkit.store import ShardWriter, Source, Store, StoreMeta, create_store, writable_store
-from depthkit.store.ids import config_sha256, file_sha256, shard_id_for
+from depthkit.store.ids import config_sha256, file_sha256, named_shard_id, require_distinct_ids
 
 __all__ = ["NYU_INTRINSICS", "DepthKind", "NyuIngestResult", "NyuScene", "ingest_nyu", "ingest_scene", "prepare_frame"]
 
@@ -71,7 +71,7 @@ def prepare_frame(
     region = (slice(r0, r1), slice(c0, c1))
     raw_depth = raw.depth_raw[region]
     values = raw_depth if depth == "raw" else raw.depth_filled[region]
-    valid = np.isfinite(raw_depth) & (raw_depth > 0)
+    valid = valid_depth(raw_depth)
     labels = raw.labels[region].astype(np.uint32)
     keys = (labels << np.uint32(16)) | raw.instances[region].astype(np.uint32)
     uniq = np.unique(keys)
@@ -200,16 +200,18 @@ def ingest_nyu(
         st.require_writable()
         facts: dict[str, Any] = {"frames": frame_range, "depth": depth, "fit": fit, "far": far}
         run_hash = config_sha256({"sha256": sha, **facts})
-        existing = set(st.find_source(sha, **facts))
+        # a scene already in the store keeps its shard id (ids made before the scene-name hash too)
+        existing = {st.shard(sid).sequence: sid for sid in st.find_source(sha, **facts)}
         plan = _scene_plan(src.scenes, start, stop)
         result = NyuIngestResult(scenes=len(plan))
+        ids = {scene: existing.get(scene) or named_shard_id("nyu", scene, run_hash) for scene in plan}
+        require_distinct_ids(list(ids.items()), str(mat_path))
         todo = {}
         for scene, idx in plan.items():
-            sid = shard_id_for("nyu", scene, run_hash)
-            if sid in existing and not replace:
-                result.skipped.append(sid)
+            if scene in existing and not replace:
+                result.skipped.append(ids[scene])
             else:
-                todo[scene] = (sid, idx)
+                todo[scene] = (ids[scene], idx)
         if not todo:
             return result
         splits_sha = file_sha256(splits_path) if splits_path is not None else None

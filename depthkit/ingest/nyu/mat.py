@@ -16,7 +16,9 @@ import numpy as np
 import scipy.io
 from scipy.io.matlab import MatReadError
 
+from depthkit.errors import InputError
 from depthkit.ingest.errors import IngestError
+from depthkit.ranges import parse_range
 
 __all__ = [
     "HEIGHT",
@@ -37,6 +39,8 @@ VALID_COLS = (40, 601)
 REQUIRED = ("depths", "rawDepths", "images", "labels", "instances", "names", "scenes")
 _MAT5_MAGIC = b"MATLAB 5.0 MAT-file"
 _CHUNK_CACHE = 256 << 20  # most chunk cache for one dataset whose chunks span several frames
+_MAX_LINK_HOPS = 16  # soft links followed before a chain counts as a loop
+_MAX_INSTANCE = 0xFFFF  # instance numbers share a 32-bit key with the class (16 bits each)
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,34 @@ def _require_file(path: Path) -> None:
         raise IngestError(f"{path}: not a file")
 
 
+def _in_file(f: h5py.File, key: str, path: Path) -> h5py.Group | h5py.Dataset:
+    """`f[key]`, refused unless its data is in this file.
+
+    An external link (or a soft link leading to one) would read whatever file it names, a
+    soft link that loops or dangles ends in h5py's RuntimeError or KeyError, and a dataset
+    with external or virtual storage reads other files too: each is one line instead.
+    """
+    name = key
+    for _ in range(_MAX_LINK_HOPS):
+        link = f.get(name, getlink=True)
+        if isinstance(link, h5py.ExternalLink):
+            raise IngestError(
+                f"{path}: '{key}' is an external link to {link.filename}:{link.path}; the arrays must be in the file"
+            )
+        if not isinstance(link, h5py.SoftLink):
+            break
+        name = link.path
+    else:
+        raise IngestError(f"{path}: '{key}' is a soft link that loops (more than {_MAX_LINK_HOPS} links)")
+    try:
+        obj = f[key]
+    except (KeyError, RuntimeError, OSError, ValueError):
+        raise IngestError(f"{path}: '{key}' is a soft link to {name!r}, which is not in the file") from None
+    if isinstance(obj, h5py.Dataset) and (obj.external or obj.is_virtual):
+        raise IngestError(f"{path}: '{key}' keeps its data in other files (external or virtual dataset)")
+    return obj
+
+
 def _decode_chars(f: h5py.File, ref: h5py.Reference, where: str, path: Path) -> str:
     try:
         obj = f[ref]
@@ -78,7 +110,7 @@ def _decode_chars(f: h5py.File, ref: h5py.Reference, where: str, path: Path) -> 
 
 
 def _ref_strings(f: h5py.File, key: str, n: int | None, path: Path) -> list[str]:
-    ds = f[key]
+    ds = _in_file(f, key, path)
     if not isinstance(ds, h5py.Dataset) or h5py.check_dtype(ref=ds.dtype) is not h5py.Reference:
         raise IngestError(f"{path}: '{key}' is not a cell array of strings (object references)")
     if ds.ndim != 2 or 1 not in ds.shape:
@@ -132,7 +164,7 @@ class LabeledFile:
         missing = [k for k in REQUIRED if k not in f]
         if missing:
             raise IngestError(f"{p}: missing {', '.join(repr(k) for k in missing)} (not the NYU labeled file?)")
-        arrays = {k: f[k] for k in ("depths", "rawDepths", "images", "labels", "instances")}
+        arrays = {k: _in_file(f, k, p) for k in ("depths", "rawDepths", "images", "labels", "instances")}
         for k, ds in arrays.items():
             if not isinstance(ds, h5py.Dataset):
                 raise IngestError(f"{p}: '{k}' is not an array")
@@ -170,6 +202,18 @@ class LabeledFile:
         ds = self._ds
         try:
             labels = np.asarray(ds["labels"][i]).T
+            instances = np.asarray(ds["instances"][i]).T
+            low = int(labels.min())
+            if low < 0:
+                raise IngestError(
+                    f"{self.path}: frame {i} has class index {low} in 'labels'; class indices are 0 (unlabeled) "
+                    f"or 1..{len(self.class_names)}"
+                )
+            if int(instances.min()) < 0 or int(instances.max()) > _MAX_INSTANCE:
+                bad = int(instances.min()) if int(instances.min()) < 0 else int(instances.max())
+                raise IngestError(
+                    f"{self.path}: frame {i} has instance number {bad} in 'instances', outside 0..{_MAX_INSTANCE}"
+                )
             top = int(labels.max())
             if top > len(self.class_names):
                 raise IngestError(
@@ -181,7 +225,7 @@ class LabeledFile:
                 depth_raw=np.asarray(ds["rawDepths"][i], dtype=np.float32).T,
                 color=np.asarray(ds["images"][i]).transpose(2, 1, 0),
                 labels=labels,
-                instances=np.asarray(ds["instances"][i]).T,
+                instances=instances,
             )
         except OSError as exc:
             raise IngestError(f"{self.path}: cannot read frame {i} ({exc})") from None
@@ -232,16 +276,11 @@ def read_splits(path: str | Path, n_frames: int) -> dict[str, np.ndarray]:
 
 def parse_frames(spec: str | None, n_frames: int, path: str | Path) -> tuple[int, int]:
     """``"a:b"`` (either end may be left out) -> 0-based half-open range within the file."""
-    if spec is None or spec.strip() in ("", ":"):
-        return 0, n_frames
-    parts = spec.split(":")
-    if len(parts) != 2:
-        raise IngestError(f"{path}: frame range {spec!r} must look like START:STOP (e.g. 0:100)")
     try:
-        start = int(parts[0]) if parts[0].strip() else 0
-        stop = int(parts[1]) if parts[1].strip() else n_frames
-    except ValueError:
-        raise IngestError(f"{path}: frame range {spec!r} must look like START:STOP (e.g. 0:100)") from None
+        start, end = parse_range(spec, "--frames")  # the syntax every --frames shares
+    except InputError as exc:
+        raise IngestError(f"{path}: {exc}") from None
+    stop = n_frames if end is None else end
     if not 0 <= start < stop <= n_frames:
         raise IngestError(
             f"{path}: frame range {spec!r} is outside 0:{n_frames} or empty (the file has {n_frames} frames)"

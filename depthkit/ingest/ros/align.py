@@ -18,7 +18,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from depthkit.geometry import Intrinsics
@@ -136,5 +135,7 @@ class ColorAligner:
         cv += b[1]
         cv *= den
         cu[~ok] = -2.0  # outside the image: the constant border, 0
+        import cv2  # here, not at start-up: only recordings with extrinsics register colour
+
         # nearest colour pixel; what lands outside the colour image gets the border
         return cv2.remap(color, cu, cv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -18,7 +18,6 @@ import struct
 from dataclasses import dataclass
 from typing import Literal
 
-import cv2
 import numpy as np
 
 from depthkit.ingest.ros.imagecheck import ImageCheckError, check_image_size, check_jpeg, check_png
@@ -259,8 +258,12 @@ def decode_rvl(data: bytes | memoryview, n_pixels: int) -> np.ndarray:
     return out
 
 
-def _imdecode(data: bytes | memoryview, flags: int, *, depth: bool = False) -> np.ndarray:
-    """PNG/JPEG bytes -> image, after checking the declared size against the message (see `imagecheck`)."""
+def _imdecode(data: bytes | memoryview, *, depth: bool = False) -> np.ndarray:
+    """PNG/JPEG bytes -> image (16-bit as it is for depth, 8-bit BGR for colour), after checking
+    the declared size against the message (see `imagecheck`). OpenCV is imported here, on the
+    first compressed image: raw-depth recordings never start it up."""
+    import cv2
+
     head = bytes(data[:4])
     try:
         if head.startswith(b"\x89PNG"):
@@ -273,7 +276,7 @@ def _imdecode(data: bytes | memoryview, flags: int, *, depth: bool = False) -> n
         raise DecodeError(str(exc)) from None
     arr = np.frombuffer(data, dtype=np.uint8)
     try:
-        img = cv2.imdecode(arr, flags)
+        img = cv2.imdecode(arr, cv2.IMREAD_UNCHANGED if depth else cv2.IMREAD_COLOR)
     except cv2.error as exc:
         raise DecodeError(f"image data is not decodable ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
@@ -295,7 +298,7 @@ def decode_compressed_depth(msg: CompressedMsg) -> tuple[np.ndarray, str]:
     _, quant_a, quant_b = struct.unpack("<iff", data[:12])
     body = data[12:]
     if method == "png":
-        q = _imdecode(body, cv2.IMREAD_UNCHANGED, depth=True)
+        q = _imdecode(body, depth=True)
         if q.ndim != 2 or q.dtype != np.uint16:
             raise DecodeError(f"compressedDepth PNG is {q.dtype} with shape {q.shape}, expected 16-bit single channel")
     else:
@@ -317,5 +320,5 @@ def decode_compressed_depth(msg: CompressedMsg) -> tuple[np.ndarray, str]:
 
 def decode_compressed_color(msg: CompressedMsg) -> np.ndarray:
     """JPEG/PNG colour (``compressed`` transport) -> (H, W, 3) uint8 RGB."""
-    img = _imdecode(msg.data, cv2.IMREAD_COLOR)
+    img = _imdecode(msg.data)
     return img[:, :, ::-1]

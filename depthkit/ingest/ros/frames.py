@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.geometry import fit_depth
+from depthkit.ingest.common import only_readings
 from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros import decode as dec
 from depthkit.ingest.ros.options import IngestOptions
@@ -176,7 +177,7 @@ class FramePass:
             why = f"{size[1]}x{size[0]}, earlier frames {self.size[1]}x{self.size[0]} (size changes mid-recording)"
             self._bad_depth(i, raw, log_ns, why)
             return None
-        fitted = fit_depth(arr, self.hw, fit=self.opts.fit)
+        fitted = fit_depth(only_readings(arr), self.hw, fit=self.opts.fit)  # saturation is no reading
         if arr.dtype == np.uint16:
             per_frame = self.opts.depth_units_m is None and frame_units is not None and frame_units > 0
             u = frame_units if per_frame and frame_units is not None else units

@@ -4,9 +4,11 @@ Depth frames are read, decoded and reduced to the store size by the closest vali
 output pixel (`depthkit.geometry.fit_depth`, in raw sensor units before scaling to metres)
 in one worker thread; the shard writer quantises them and compresses and writes in another,
 and the recording's sha256 is computed in a third, so an ingest runs at the pace of its
-slowest stage. Invalid pixels: 0, NaN and inf. Depth beyond the store's ``max_depth_m`` is
-clipped to it and valid (``far="clip"``, the default, as the authors did) or marked invalid
-by the writer (``far="invalid"``); `depthkit.ingest.common.apply_far` is the rule.
+slowest stage. Invalid pixels: 0, NaN, inf and the largest raw value (65535 in 16UC1, the
+sensor's saturation; `depthkit.ingest.common.valid_depth` is the rule). Depth beyond the
+store's ``max_depth_m`` is clipped to it and valid (``far="clip"``, the default, as the
+authors did) or marked invalid by the writer (``far="invalid"``);
+`depthkit.ingest.common.apply_far` is the rule.
 
 Colour, where recorded, is paired with each depth frame by the nearest header stamp within
 half a frame period (the depth stream's, from its StreamInfo fps or the median stamp
@@ -31,7 +33,7 @@ from depthkit.ingest.ros.options import DEFAULT_DEPTH_UNITS_M, IngestOptions, In
 from depthkit.ingest.ros.pipeline import SourceHash, prefetch
 from depthkit.ingest.ros.plan import Plan, Static, plan_frames, read_static
 from depthkit.ingest.ros.reader import Recording, open_recording
-from depthkit.ingest.ros.topics import IMAGE, Streams, find_streams
+from depthkit.ingest.ros.topics import IMAGE, Streams, find_streams, has_depth_stream
 from depthkit.store import ShardWriter, Source, Store
 from depthkit.store.ids import shard_id_for
 
@@ -97,6 +99,21 @@ def _extra(
     }
 
 
+def _lost_depth(state: FramePass) -> list[int]:
+    """Log times of the depth messages in damaged chunks (left out with the chunk)."""
+    return sorted(t for d in state.rec.damaged for t in d.lost.get(state.streams.depth.topic, ()))
+
+
+def _check_damaged(p: Path, rec: Recording, opts: IngestOptions) -> None:
+    """A damaged chunk is fatal only with ``--bad-frames fail`` and without ``--recover``."""
+    if rec.damaged and opts.bad_frames == "fail" and not opts.recover:
+        d = rec.damaged[0]
+        raise IngestError(
+            f"{p}: damaged chunk at {d.span()} ({d.what()}; {d.why}); "
+            "--recover or --bad-frames skip leaves it out and keeps the rest"
+        )
+
+
 def _late_extra(extra: dict[str, Any], state: FramePass) -> dict[str, Any]:
     """The ``extra`` facts known only after the frames were read."""
     late: dict[str, Any] = {
@@ -104,10 +121,17 @@ def _late_extra(extra: dict[str, Any], state: FramePass) -> dict[str, Any]:
         "depth_encoding": state.encoding,
         "color_size": list(state.color_size) if state.color_size else None,
     }
-    if state.skipped:  # --bad-frames skip: which messages were left out, and why
-        late["skipped"] = [stamp for _, stamp, _ in state.skipped]
-        late["skipped_frames"] = len(state.skipped)
-        late["skipped_reasons"] = sorted({why for _, _, why in state.skipped})[:10]
+    lost = _lost_depth(state)
+    if state.skipped or lost:  # --bad-frames skip: which messages were left out, and why
+        late["skipped"] = sorted([stamp for _, stamp, _ in state.skipped] + lost)
+        late["skipped_frames"] = len(state.skipped) + len(lost)
+        reasons = {why for _, _, why in state.skipped} | ({"in a damaged chunk"} if lost else set())
+        late["skipped_reasons"] = sorted(reasons)[:10]
+    if state.rec.damaged:  # the stretches of the recording that could not be read
+        late["skipped_spans"] = [
+            {"start_ns": d.start_ns, "end_ns": d.end_ns, "messages": dict(d.held), "why": d.why}
+            for d in state.rec.damaged
+        ]
     if state.color_skipped:
         late["color_skipped"] = state.color_skipped
     if state.encoding == "32FC1":
@@ -161,12 +185,16 @@ def ingest_recording(
     with open_recording(p, recover=opts.recover) as rec:
         if not rec.topics or all(t.count == 0 for t in rec.topics.values()):
             raise IngestError(f"{p}: recording is empty (no messages)")
+        if rec.recovered and opts.depth_topic is None and not has_depth_stream(rec.topics):
+            held = ", ".join(sorted(t for t, info in rec.topics.items() if info.count > 0)) or "no message"
+            raise IngestError(f"{p}: cut before its first depth message (what is left holds {held})")
         streams = find_streams(rec.topics, p, depth_topic=opts.depth_topic, color_topic=opts.color_topic)
         if streams.depth.count == 0:
             raise IngestError(f"{p}: depth topic {streams.depth.topic} holds no frames")
         static = read_static(rec, streams)
         _source_intrinsics(p, streams, static, opts, None)  # a missing camera_info fails before decoding
         plan = plan_frames(rec, streams, opts, static.fps)
+        _check_damaged(p, rec, opts)
         if not plan.selected:
             raise IngestError(f"{p}: no frame left to ingest from {streams.depth.topic}")
         if on_plan is not None:
@@ -205,6 +233,7 @@ def ingest_recording(
                 n += 1
                 if on_frame is not None:
                     on_frame(n)
+            _check_damaged(p, rec, opts)
             if writer is None:
                 raise IngestError(f"{p}: no frame could be read from {streams.depth.topic}{_why_none(state)}")
             sha = source_hash.result()
@@ -227,7 +256,9 @@ def ingest_recording(
         if old != shard_id:
             store.remove_shard(old)
     colour = f", {plan.paired} with colour" if streams.color else ""
-    bad = f", {len(state.skipped)} bad frame(s) skipped" if state.skipped else ""
-    notes = " (" + "; ".join(state.notes()) + ")" if state.notes() else ""
+    n_bad = len(state.skipped) + len(_lost_depth(state))
+    bad = f", {n_bad} bad frame(s) skipped" if n_bad else ""
+    spans = [f"damaged chunk left out: {d.span()} ({d.what()})" for d in rec.damaged]
+    notes = " (" + "; ".join(state.notes() + spans) + ")" if state.notes() or spans else ""
     message = f"{p}: {n} frames{colour}{bad} -> {shard_id}{notes}"
-    return IngestResult(p, shard_id, n, False, message, plan.paired, len(state.skipped))
+    return IngestResult(p, shard_id, n, False, message, plan.paired, n_bad)

@@ -273,7 +273,8 @@ def plan_frames(rec: Recording, streams: Streams, opts: IngestOptions, fps: floa
     if fps:
         period = 1e9 / fps
     elif len(depth_stamps) > 1:
-        period = float(np.median(np.diff(np.sort(np.asarray(depth_stamps, dtype=np.int64)))))
+        gaps = np.diff(np.sort(np.asarray(depth_stamps, dtype=np.int64))).astype(np.float64)
+        period = float(np.median(gaps))
     else:
         period = float("inf")
     order = sorted(range(len(color_stamps)), key=color_stamps.__getitem__)

@@ -11,13 +11,21 @@
 Whatever the underlying library raises on a truncated or corrupt file is reported as one
 `IngestError` naming the file; for a container cut short (no index, summary or footer) the
 message names ``--recover``, which reads it record by record (`depthkit.ingest.ros.recover`).
+A file that is no recording at all (empty, or another format under a recording's suffix) is
+said to be so, with what it starts with.
+
+An indexed ROS1 bag is read chunk by chunk: a chunk that does not decompress or whose
+records do not parse is a damaged stretch of the recording. Its messages are left out and
+the chunk is noted in `Recording.damaged` (its time span and what it held); the rest is read.
 """
 
 from __future__ import annotations
 
 import contextlib
 import heapq
+import io
 import os
+import struct
 from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -33,13 +41,16 @@ from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros.stream import (
     HEAD_BYTES,
     CorruptRecordingError,
+    DamagedChunk,
     Recording,
     TopicInfo,
+    short_reason,
     tolerant_deserialize,
 )
 
 __all__ = [
     "CorruptRecordingError",
+    "DamagedChunk",
     "Recording",
     "TopicInfo",
     "open_recording",
@@ -48,6 +59,7 @@ __all__ = [
 ]
 
 _STORAGE_SUFFIXES = (".db3", ".mcap")
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def _normalize_type(name: str) -> str:
@@ -83,25 +95,110 @@ def _storage_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
 
 
-def _uncompressed(reader: Reader1, conns: Sequence[Connection]) -> bool:
-    none = ros1_decompressors[Compression.NONE.value]
-    return all(reader.chunks[e.chunk_pos].decompressor is none for c in conns for e in reader.indexes[c.id])
+_U32 = struct.Struct("<I")
+_NONE = ros1_decompressors[Compression.NONE.value]
 
 
-def _ros1_heads(reader: Reader1, conns: Sequence[Connection], size: int) -> Iterator[tuple[str, int, bytes]]:
-    """The first `size` bytes of each message of `conns` in an indexed ROS1 bag with
-    uncompressed chunks, in the order rosbags yields them, read in place: the planning pass
-    reads a few bytes of each message instead of the whole recording."""
-    assert reader.bio is not None
-    bio, topic_of = reader.bio, {c.id: c.topic for c in conns}
-    for entry in heapq.merge(*(reader.indexes[c.id] for c in conns)):
-        bio.seek(reader.chunks[entry.chunk_pos].datapos + entry.offset)
-        while (header := Header.read(bio)).get_uint8("op") == RecordType.CONNECTION:
-            bio.seek(read_uint32(bio), os.SEEK_CUR)
-        if header.get_uint8("op") != RecordType.MSGDATA:
-            raise ValueError("expected a message data record at an index entry")
-        length = read_uint32(bio)
-        yield topic_of[header.get_uint32("conn")], entry.time, bio.read(min(length, size))
+def _check_chunk(src: BinaryIO, end: int) -> None:
+    """Walk a chunk's records from `src`'s position to `end`: ValueError where one does not
+    parse (a length past the chunk, a header that is not name=value fields, another record
+    type than connection or message data)."""
+    pos = src.tell()
+    while pos < end:
+        head = src.read(4)
+        if len(head) < 4 or _U32.unpack(head)[0] > end - pos - 8:
+            raise ValueError("a record header runs past the chunk's end")
+        src.seek(pos)
+        header = Header.read(src)
+        op = header.get_uint8("op")
+        if op not in (RecordType.MSGDATA, RecordType.CONNECTION):
+            raise ValueError(f"record type {op} inside a chunk")
+        pos = src.tell() + 4 + read_uint32(src)
+        if pos > end:
+            raise ValueError("a record runs past the chunk's end")
+        src.seek(pos)
+
+
+class _Ros1Chunks:
+    """An indexed ROS1 bag read chunk by chunk: each chunk checked once, a damaged one left out."""
+
+    def __init__(self, reader: Reader1, damaged: list[DamagedChunk]) -> None:
+        self.reader = reader
+        self.damaged = damaged
+        self.checked: dict[int, bool] = {}  # chunk position -> readable
+        self.topic_of = {c.id: c.topic for c in reader.connections}
+        self.info = {ci.pos: ci for ci in reader.chunk_infos}
+
+    def _readable(self, pos: int, buf: io.BytesIO | None) -> bool:
+        """Check chunk `pos` (decompressed in `buf`, or in place in the file) on first use."""
+        if pos in self.checked:
+            return self.checked[pos]
+        chunk = self.reader.chunks[pos]
+        src: BinaryIO
+        if buf is None:
+            assert self.reader.bio is not None
+            src, end = self.reader.bio, chunk.datapos + chunk.datasize
+            src.seek(chunk.datapos)
+        else:
+            src, end = buf, len(buf.getbuffer())
+            src.seek(0)
+        try:
+            _check_chunk(src, end)
+        except Exception as exc:  # rosbags' ReaderError, struct errors, ValueError
+            self._note(pos, f"records do not parse ({short_reason(exc)})")
+        else:
+            self.checked[pos] = True
+        return self.checked[pos]
+
+    def _note(self, pos: int, why: str) -> None:
+        self.checked[pos] = False
+        info = self.info[pos]
+        held = {self.topic_of.get(cid, str(cid)): n for cid, n in info.connection_counts.items()}
+        lost = {
+            self.topic_of[cid]: [e.time for e in self.reader.indexes[cid] if e.chunk_pos == pos]
+            for cid in info.connection_counts
+            if cid in self.topic_of
+        }
+        self.damaged.append(DamagedChunk(info.start_time, info.end_time, held, lost, why, self.reader.start_time))
+
+    def read(self, conns: Sequence[Connection], size: int | None) -> Iterator[tuple[str, int, bytes]]:
+        """Messages of `conns` in time order, whole or (`size`) their first bytes. Uncompressed
+        chunks are read in place, a few bytes per message where only heads are asked for."""
+        reader, bio = self.reader, self.reader.bio
+        assert bio is not None
+        wanted = {c.id for c in conns}
+        current: tuple[int, io.BytesIO | None] = (-1, None)
+        for entry in heapq.merge(*(reader.indexes[c.id] for c in conns)):
+            pos = entry.chunk_pos
+            if self.checked.get(pos) is False:
+                continue
+            chunk = reader.chunks[pos]
+            if chunk.decompressor is _NONE:
+                src: BinaryIO = bio
+                if not self._readable(pos, None):
+                    continue
+                src.seek(chunk.datapos + entry.offset)
+            else:
+                if current[0] != pos:
+                    try:
+                        bio.seek(chunk.datapos)
+                        current = (pos, io.BytesIO(chunk.decompressor(bio.read(chunk.datasize))))
+                    except Exception as exc:  # lz4 and bz2 raise their own errors on damaged data
+                        self._note(pos, f"does not decompress ({short_reason(exc)})")
+                        continue
+                buf = current[1]
+                assert buf is not None
+                if not self._readable(pos, buf):
+                    continue
+                src = buf
+                src.seek(entry.offset)
+            while (header := Header.read(src)).get_uint8("op") == RecordType.CONNECTION:
+                src.seek(read_uint32(src), os.SEEK_CUR)
+            conn = header.get_uint32("conn") if header.get_uint8("op") == RecordType.MSGDATA else -1
+            if conn not in wanted:
+                raise ValueError("the index points at another record than its message")
+            length = read_uint32(src)
+            yield self.topic_of[conn], entry.time, src.read(length if size is None else min(length, size))
 
 
 class _RosbagsRecording(Recording):
@@ -110,6 +207,9 @@ class _RosbagsRecording(Recording):
         ros2_storage = path.is_dir() or path.suffix == ".db3"
         self.recovered = ros2_storage and not ((path if path.is_dir() else path.parent) / "metadata.yaml").exists()
         self._readers: list[AnyReader] = []
+        self._chunks: dict[int, _Ros1Chunks] = {}
+        self._damaged: list[DamagedChunk] = []
+        self.damaged = self._damaged
         try:
             for part in parts:
                 reader = AnyReader([part], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
@@ -141,8 +241,10 @@ class _RosbagsRecording(Recording):
                 if not conns:
                     continue
                 bag = reader.readers[0] if len(reader.readers) == 1 else None
-                if size is not None and isinstance(bag, Reader1) and _uncompressed(bag, conns):
-                    yield from _ros1_heads(bag, conns, size)
+                if isinstance(bag, Reader1):
+                    if id(bag) not in self._chunks:
+                        self._chunks[id(bag)] = _Ros1Chunks(bag, self._damaged)
+                    yield from self._chunks[id(bag)].read(conns, size)
                     continue
                 for conn, t, raw in reader.messages(connections=conns):
                     yield conn.topic, t, raw if size is None else raw[:size]
@@ -219,6 +321,8 @@ def open_recording(path: str | Path, *, recover: bool = False) -> Recording:
     p = Path(path)
     if not p.exists():
         raise IngestError(f"{p}: no such file or folder")
+    if p.is_file():
+        _check_signature(p)
     try:
         return _open(p, recover)
     except CorruptRecordingError as exc:
@@ -232,6 +336,43 @@ def open_recording(path: str | Path, *, recover: bool = False) -> Recording:
     if parts[0].suffix == ".bag":
         return Ros1Recovered(p)
     return McapRecovered(p, parts)
+
+
+_RECORDING_MAGIC = {".bag": (b"#ROSBAG V",), ".mcap": (_MCAP_MAGIC,), ".db3": (b"SQLite format 3\0",)}
+_OTHER_FORMATS = (
+    (b"\x89PNG\r\n\x1a\n", "a PNG signature"),
+    (b"\xff\xd8\xff", "a JPEG signature"),
+    (b"\x89HDF\r\n\x1a\n", "an HDF5 signature"),
+    (b"PK\x03\x04", "a ZIP signature"),
+    (b"\x1f\x8b", "a gzip signature"),
+    (b"BZh", "a bzip2 signature"),
+    (b"\x28\xb5\x2f\xfd", "a zstd signature"),
+    (b"\x04\x22\x4d\x18", "an lz4 signature"),
+    (b"%PDF", "a PDF signature"),
+    (b"SQLite format 3\0", "an SQLite signature (a ROS2 .db3?)"),
+    (_MCAP_MAGIC, "an MCAP signature (a .mcap?)"),
+    (b"#ROSBAG V", "a ROS1 bag signature (a .bag?)"),
+)
+
+
+def _check_signature(p: Path) -> None:
+    """A file that is empty, or is not the container its suffix names, is said to be so at once
+    (rather than as a reader's decoding error, or a hint at ``--recover`` that cannot help)."""
+    try:
+        with open(p, "rb") as f:
+            head = f.read(16)
+    except OSError as exc:
+        raise IngestError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if not head:
+        raise IngestError(f"{p}: empty file")
+    magic = _RECORDING_MAGIC.get(p.suffix)
+    if magic is None or any(head.startswith(m[: len(head)]) for m in magic):
+        return
+    what = next((name for sig, name in _OTHER_FORMATS if head.startswith(sig)), None)
+    if what is None:
+        text = all(32 <= b < 127 or b in b"\t\r\n" for b in head)
+        what = "text" if text else "bytes " + head[:8].hex(" ")
+    raise IngestError(f"{p}: not a ROS bag, MCAP or realsense-viewer recording (starts with {what})")
 
 
 def _recoverable(p: Path) -> list[Path]:

@@ -8,7 +8,9 @@ records up to the cut:
   (name=value fields), data_len, data``. Chunk records (op 0x05, compression ``none``, ``bz2``
   or ``lz4``) hold connection (0x07) and message-data (0x02) records; index records follow
   each chunk and the connection/chunk-info index ends the file. The walk keeps every message
-  whose record is complete, the tail of a cut chunk included.
+  whose record is complete, the tail of a cut chunk included. A complete chunk that does not
+  decompress or parse to its declared size is damaged: what it yields is kept, and it is
+  noted in `Recording.damaged` with the time span and counts of the index records after it.
 - MCAP: after the magic, records of ``opcode u8, length u64, content``, without the summary.
   Schema (0x03), channel (0x04) and message (0x05) records stand alone or sit in chunk
   records (0x06, compression ``""``, ``zstd`` or ``lz4``). The walk keeps every complete
@@ -36,7 +38,7 @@ from rosbags.typesys.msg import normalize_msgtype
 from rosbags.typesys.store import Typestore
 
 from depthkit.ingest.errors import IngestError
-from depthkit.ingest.ros.stream import Recording, Serialization, TopicInfo, tolerant_deserialize
+from depthkit.ingest.ros.stream import DamagedChunk, Recording, Serialization, TopicInfo, tolerant_deserialize
 
 __all__ = ["McapRecovered", "Ros1Recovered"]
 
@@ -44,7 +46,8 @@ _MAGIC = b"#ROSBAG V2.0\n"
 _U32 = struct.Struct("<I")
 _MAX_HEADER = 64 << 20
 _MAX_CHUNK = 1 << 32
-_OP_MSG, _OP_CHUNK, _OP_CONN = 2, 5, 7
+_OP_MSG, _OP_INDEX, _OP_CHUNK, _OP_CONN = 2, 4, 5, 7
+_INDEX_ENTRY = struct.Struct("<IIxxxx")  # sec, nsec (the offset into the chunk left out)
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MCAP_RECORD = struct.Struct("<BQ")  # opcode, content length
 _MCAP_CHUNK = struct.Struct("<QQQII")  # start time, end time, uncompressed size, CRC, compression length
@@ -183,6 +186,7 @@ class _Chunk:
     data_len: int  # bytes present in the file (less than declared where the cut falls in it)
     compression: str
     size: int  # declared uncompressed size
+    complete: bool = True  # all its bytes are in the file (the cut falls after it)
 
 
 class _Base(Recording):
@@ -223,14 +227,21 @@ class Ros1Recovered(_Base):
         self._conns: dict[int, tuple[str, str]] = {}  # conn id -> (topic, msgtype)
         self._top: list[tuple[int, int, dict[str, bytes]]] = []  # unchunked records: (data pos, len, fields)
         self._chunks: list[_Chunk] = []
+        self._index: dict[int, dict[int, list[int]]] = {}  # chunk number -> conn id -> log times
         counts: dict[int, int] = {}
+        bad: list[tuple[int, dict[int, int]]] = []  # damaged chunks: (number, messages read per conn)
         try:
             if self._file.read(len(_MAGIC)) != _MAGIC:
                 raise IngestError(f"{path}: not a ROS1 bag of format 2.0 (no #ROSBAG V2.0 line)")
             self._scan()
-            for chunk in self._chunks:
-                for fields, _, _ in self._chunk_records(chunk):
+            for k, chunk in enumerate(self._chunks):
+                parsed, read = 0, dict[int, int]()  # where the last complete record ends; messages per conn
+                for fields, _, stop in self._chunk_records(chunk):
                     self._note(fields, counts)
+                    self._note(fields, read)
+                    parsed = stop
+                if chunk.complete and parsed != chunk.size:
+                    bad.append((k, read))
             for _, _, fields in self._top:
                 self._note(fields, counts)
             if not self._conns:
@@ -242,6 +253,19 @@ class Ros1Recovered(_Base):
         for cid, (topic, msgtype) in self._conns.items():
             old = self.topics.get(topic)
             self.topics[topic] = TopicInfo(topic, msgtype, counts.get(cid, 0) + (old.count if old else 0))
+        self.damaged = [self._damaged(k, read) for k, read in bad]
+
+    def _damaged(self, k: int, read: dict[int, int]) -> DamagedChunk:
+        """Chunk `k`, which did not decompress or parse whole: its span and counts from its index records."""
+        index = self._index.get(k, {})
+        times = sorted(t for ts in index.values() for t in ts)
+        starts = [min(ts) for c in self._index.values() for ts in c.values() if ts]
+        t0 = min(starts) if starts else 0
+        topic = {cid: self._conns.get(cid, (f"connection {cid}", ""))[0] for cid in index}
+        held = {topic[cid]: len(ts) for cid, ts in index.items()}
+        lost = {topic[cid]: sorted(ts)[read.get(cid, 0) :] for cid, ts in index.items()}
+        span = (times[0], times[-1]) if times else (t0, t0)
+        return DamagedChunk(*span, held, lost, "does not decompress or parse to its declared size", t0)
 
     def _scan(self) -> None:
         """Top-level records up to the end of the file or the first incomplete one."""
@@ -263,7 +287,13 @@ class Ros1Recovered(_Base):
                 compression = fields.get("compression", b"none").decode("latin-1")
                 if size > _MAX_CHUNK:
                     return
-                self._chunks.append(_Chunk(start, present, compression, size))
+                self._chunks.append(_Chunk(start, present, compression, size, present == dlen))
+            elif op == _OP_INDEX and present == dlen and self._chunks and len(fields.get("conn", b"")) >= 4:
+                f.seek(start)
+                entries = f.read(dlen)
+                times = [s * 1_000_000_000 + ns for s, ns in _INDEX_ENTRY.iter_unpack(entries[: dlen - dlen % 12])]
+                conn = _U32.unpack(fields["conn"][:4])[0]
+                self._index.setdefault(len(self._chunks) - 1, {}).setdefault(conn, []).extend(times)
             elif op == _OP_CONN and present == dlen:
                 f.seek(start)
                 self._connection(fields, f.read(dlen))

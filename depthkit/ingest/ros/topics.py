@@ -19,7 +19,7 @@ from depthkit.ingest.errors import IngestError
 from depthkit.ingest.ros.pointcloud import POINTCLOUD2
 from depthkit.ingest.ros.reader import TopicInfo
 
-__all__ = ["CAMERA_INFO", "COMPRESSED", "IMAGE", "Streams", "find_streams"]
+__all__ = ["CAMERA_INFO", "COMPRESSED", "IMAGE", "Streams", "find_streams", "has_depth_stream"]
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -88,6 +88,14 @@ def _is_color(t: TopicInfo) -> bool:
     if t.topic.endswith("/compressedDepth") or "depth" in low:
         return False
     return ("color" in low or "rgb" in low) and "infra" not in low
+
+
+def has_depth_stream(topics: dict[str, TopicInfo]) -> bool:
+    """Whether any topic holding messages looks like depth (an image or an organised cloud)."""
+    return any(
+        t.count > 0 and ((t.msgtype in (IMAGE, COMPRESSED) and _is_depth(t)) or t.msgtype == POINTCLOUD2)
+        for t in topics.values()
+    )
 
 
 def find_streams(

@@ -62,3 +62,17 @@ def expected_intrinsics() -> Intrinsics:
 
 def expected_colour(rgb: np.ndarray) -> np.ndarray:
     return fit_image(rgb, STORE_HW)
+
+
+def damage_chunk(bag: Path, holding: str, which: int, at: int) -> None:
+    """Flip 20 bytes at `at` (negative: from its end) in the `which`-th chunk holding only `holding`."""
+    from rosbags.rosbag1 import Reader
+
+    with Reader(bag) as r:
+        topic_of = {c.id: c.topic for c in r.connections}
+        only = [ci for ci in r.chunk_infos if {topic_of[k] for k in ci.connection_counts} == {holding}]
+        chunk = r.chunks[only[which].pos]
+    data = bytearray(bag.read_bytes())
+    start = chunk.datapos + (at if at >= 0 else chunk.datasize + at)
+    data[start : start + 20] = bytes(b ^ 0xFF for b in data[start : start + 20])
+    bag.write_bytes(bytes(data))

@@ -113,7 +113,7 @@ def two_depth_streams(tmp: Path) -> Path:
 CASES: list[tuple[Callable[[Path], Path], str]] = [
     (truncated, "unreadable or corrupt"),
     (corrupt, "unreadable or corrupt"),
-    (not_a_bag, "unreadable or corrupt"),
+    (not_a_bag, "not a ROS bag, MCAP or realsense-viewer recording (starts with text)"),
     (truncated_mcap, "unreadable or corrupt"),
     (corrupt_db3, "unreadable or corrupt"),
     (no_depth, "no depth stream found"),

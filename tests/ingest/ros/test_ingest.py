@@ -302,3 +302,25 @@ def test_far_option_rejects_other_values(tmp_path: Path) -> None:
 
     with pytest.raises(InputError, match="--far must be clip or invalid, got 'drop'"):
         IngestOptions(far="drop").check()  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("transport", ["raw", "png", "rvl"])
+def test_saturated_depth_is_stored_invalid_not_free_space(tmp_path: Path, transport: str) -> None:
+    """65535, the largest 16UC1 value, is the sensor saying "no reading", not 65.5 m clipped to 10 m."""
+    frames = depth_metres(2)
+    raw = as_units(frames, 0.001)
+    for r in raw:
+        r[30:40, 4:20] = np.iinfo(np.uint16).max  # a saturated patch
+        r[40:44, 30:40] = 0
+        r[40:44, 30:40:2] = np.iinfo(np.uint16).max  # saturation mixed with holes only
+    rec = write_recording(tmp_path / f"sat_{transport}.bag", raw, transport=transport, intrinsics=K)  # type: ignore[arg-type]
+    store = small_store(tmp_path / "s.zarr")
+    result = ingest_recording(store, rec)
+    got = store.shard(result.shard_id).read(["depth", "valid"])
+    no_reading = [np.where(r == np.iinfo(np.uint16).max, 0, r) * np.float32(0.001) for r in raw]
+    for i, frame in enumerate(no_reading):
+        want, valid = expected_depth(frame)
+        np.testing.assert_array_equal(got["valid"][i], valid)
+        np.testing.assert_allclose(got["depth"][i] / 1000.0, want, atol=0.0006)
+    saturated = fit_frame(no_reading[0], Intrinsics(*K), got["depth"].shape[1:]).depth_m == 0
+    assert saturated.sum() >= 20 and not got["valid"][0][saturated].any()

@@ -16,7 +16,17 @@ from depthkit.ingest.ros import IngestOptions, ingest_recording
 from depthkit.samples.ros import write_recording
 from depthkit.store import Store, open_store
 from tests.conftest import FIXTURES, tree_digest
-from tests.ingest.ros.helpers import PERIOD, START, K, as_units, depth_metres, expected_depth, small_store
+from tests.ingest.ros.helpers import (
+    PERIOD,
+    START,
+    K,
+    as_units,
+    colours,
+    damage_chunk,
+    depth_metres,
+    expected_depth,
+    small_store,
+)
 
 REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
 N = 24
@@ -386,3 +396,33 @@ def test_mcap_hostile_chunk_sizes_allocate_nothing(tmp_path: Path, field: str) -
         tracemalloc.stop()
     assert time.monotonic() - began < 20 and peak < 64 << 20
     assert not list(store.shard_ids())
+
+
+def test_ros1_bag_without_index_with_a_damaged_chunk_keeps_the_rest(tmp_path: Path) -> None:
+    """A chunk that does not decompress, in a bag cut short: left out, its span said, the rest recovered."""
+    raw = as_units(depth_metres(4), 0.001)
+    bag = write_recording(
+        tmp_path / "cut.bag",
+        raw,
+        intrinsics=K,
+        color=colours(4),
+        color_offset_ns=1_000_000,
+        compression="lz4",
+        chunk_bytes=1,
+    )
+    damage_chunk(bag, "/camera/color/image_raw", 1, 0)
+    _unindex(bag, 1.0)
+    store = small_store(tmp_path / "s.zarr")
+    result = ingest_recording(store, bag, IngestOptions(recover=True, bad_frames="fail"))
+    assert result.n_frames == 4 and "damaged chunk left out: 0.068-0.068 s (1 message: /camera/color/image_raw)" in (
+        result.message
+    )
+    shard = store.shard(result.shard_id)
+    (span,) = shard.extra["skipped_spans"]
+    assert span["start_ns"] == span["end_ns"] == START + 2 * PERIOD + 1_000_000
+    assert shard.extra["color_paired"] == 3 and shard.extra["recovered"] is True
+    got = shard.read(["depth", "valid"])
+    for i, frame in enumerate(raw):
+        want, valid = expected_depth(frame * np.float32(0.001))
+        np.testing.assert_array_equal(got["valid"][i], valid)
+        np.testing.assert_allclose(got["depth"][i] / 1000.0, want, atol=0.0006)
