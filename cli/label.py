@@ -32,7 +32,7 @@ def auto(
     ] = 0.05,
     shard: Annotated[str | None, typer.Option("--shard", help="Only this shard")] = None,
     propose_: Annotated[
-        bool, typer.Option("--propose/--no-propose", help="Also propose thin structures on unlabeled real frames")
+        bool, typer.Option("--propose/--no-propose", help="Also propose thin structures on unlabeled frames")
     ] = False,
     min_pixels: Annotated[int, typer.Option("--min-pixels", help="Smallest proposal in pixels"), AT_LEAST_1] = 40,
     storage_option: StorageOptionArg = None,
@@ -74,7 +74,7 @@ def auto(
             found = [c for c in counts if "proposals" in c]
             say(
                 f"  {sum(c['proposals'] for c in found)} proposals on "
-                f"{sum(c['frames'] for c in found)} unlabeled real frames"
+                f"{sum(c['frames'] for c in found)} unlabeled frames"
             )
         return
     n = 1 if shard else len(s.shard_ids())
@@ -91,7 +91,7 @@ def auto(
         f"{len(report.shards)} shards ({report.total('rewritten')} rewritten)"
     )
     if proposed is not None:
-        say(f"  {proposed.total('proposals')} proposals on {proposed.total('frames')} unlabeled real frames")
+        say(f"  {proposed.total('proposals')} proposals on {proposed.total('frames')} unlabeled frames")
 
 
 def export(
@@ -199,6 +199,10 @@ def suggest(
         int, typer.Option("--min-gap", help="Frames between two suggestions of a shard"), Bounds(0, 1_000_000)
     ] = 10,
     shard: Annotated[list[str] | None, typer.Option("--shard", help="Only these shards (repeatable)")] = None,
+    model: Annotated[
+        Path | None,
+        typer.Option("--model", help="Current seVAE checkpoint: rank up frames whose proposals it reconstructs worst"),
+    ] = None,
     storage_option: StorageOptionArg = None,
 ) -> None:
     """Pick the unlabelled frames most worth labelling and export them with proposals to correct."""
@@ -208,10 +212,24 @@ def suggest(
     from depthkit.store import open_store
 
     cfg = SuggestConfig(count=count, seed=seed, min_gap=min_gap)
-    s = open_store(store, storage_options=storage_options(storage_option))
+    options = storage_options(storage_option)
+    s = open_store(store, storage_options=options)
     for sid in shard or []:
         s.shard(sid)  # one line naming a shard that is not there
-    chosen = suggest_frames(s, cfg, shard)
+    errors = None
+    if model is not None:
+        from depthkit.eval.proposal_error import proposal_errors
+
+        with make_progress() as progress:
+            task = progress.add_task("reconstruction error", total=None, rate="")
+            errors = proposal_errors(
+                store,
+                model,
+                shard,
+                on_batch=lambda done, total: progress.update(task, completed=done, total=total),
+                storage_options=options,
+            )
+    chosen = suggest_frames(s, cfg, shard, errors)
     frames: dict[str, list[int]] = {}
     for c in chosen:
         frames.setdefault(c.shard, []).append(c.frame)
@@ -219,7 +237,8 @@ def suggest(
         task = progress.add_task("label suggest", total=len(chosen), rate="")
         path = export_coco(s, out, frames=frames, on_frame=lambda: progress.advance(task))
     for c in chosen:
-        say(f"{c.shard} frame {c.frame}: {c.proposals} proposals ({c.uncertain} uncertain), {c.pixels} pixels")
+        error = "" if c.error != c.error else f", reconstruction error {c.error:.2f}x the median"
+        say(f"{c.shard} frame {c.frame}: {c.proposals} proposals ({c.uncertain} uncertain), {c.pixels} pixels{error}")
     if len(chosen) < count:
         say(f"only {len(chosen)} unlabelled frames are {min_gap} or more frames apart (--min-gap)")
     say(f"wrote {len(chosen)} frames of {len(frames)} shard(s) and {path}")

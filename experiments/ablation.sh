@@ -1,43 +1,73 @@
 #!/usr/bin/env bash
-# Which of the Table I pipeline fixes matter: each factor changed alone against the fixed
-# pipeline, at the same budget of sample-steps, seed and data, with the labels-on-every-image
-# seVAE as the upper bound and the vanilla VAE as the reference (the paper's ratios are to it).
+# Which of the Table I pipeline fixes matter, and how far few hand labels go: every run at the
+# same budget of sample-steps, seed, data and optimiser, against the fixed pipeline, with the
+# labels-on-every-image seVAE as the upper bound and the vanilla VAE as the reference (the
+# paper's ratios are to it).
 #
-# Every run is `experiments/table1.py` with one option changed; each resumes where it stopped,
-# so run this script again after an interruption. Runs that share rendered worlds share one
-# --out with a --name of their own (the training labels are re-shared in place before each
-# training; the validation side keeps all its labels, so every model is measured on the same
-# frames). The call that closes a folder evaluates all its checkpoints side by side
-# (recon/recon.md). `--clean-share 0` renders other images and gets a folder of its own.
+# Every run is `experiments/table1.py` or `experiments/label_budget.py` with one option
+# changed; each resumes where it stopped, so run this script again after an interruption.
+# Runs that share rendered worlds share one folder with a --name of their own (table1.py
+# re-shares the training labels in place before each training; the validation side keeps all
+# its labels, so every model is measured on the same frames); label_budget.py copies the store
+# into a folder of its own. `diagnose.py` breaks every checkpoint's thin-pixel MSE down at the
+# end (labelled / unlabelled / validation, distance, clean / noisy, dropped / kept pixels,
+# latent distance of a view's two renders). Two runs at a time, one thread each: on a 2-core
+# CPU that beats one after the other.
 #
-# First the learning rate (fix 5), the same for both VAEs, chosen on worlds of another seed
-# (--world-seed 7) that no reported run uses. Fixes 1 (weights from valid pixels) and 2 (the
-# paper's grids at 135x240) have no switch back: every run has them.
+# Stages (STAGE=sweep|fixes|labels|suggest|diagnose|all, default all):
+#   sweep    the learning rate, the same for both VAEs, on worlds of another seed (--world-seed 7)
+#   fixes    the fixed pipeline and the vanilla VAE; then labels per world, weights per batch,
+#            labels on every image (the upper bound), noisy renders only (a folder of its own)
+#   labels   a third hand-labelled plus proposals on the rest (label_budget.py --mode proposals)
+#            beside the upper bound
+#   suggest  COUNT frames labelled as `label suggest` picks them against COUNT picked at random
+#   diagnose the breakdown of every checkpoint made so far
+# Fixes 1 (weights from valid pixels) and 2 (the paper's grids at 135x240) have no switch back.
 #
-# Usage: bash experiments/ablation.sh [OUT] (default experiments/out/ablation);
-# BUDGET=100000 WORLDS=6 FRAMES=200 LR=5e-4 override the defaults; STAGE=sweep runs the sweep only.
+# Usage: bash experiments/ablation.sh [OUT] (default experiments/out/ablation); BUDGET=100000
+# WORLDS=6 FRAMES=200 LR=5e-4 SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET override.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-experiments/out/ablation}
 PY=${PYTHON:-.venv/bin/python}
-T=("$PY" experiments/table1.py --worlds "${WORLDS:-6}" --frames "${FRAMES:-200}" --budget "${BUDGET:-100000}" --curve 2)
+STAGE=${STAGE:-all}
+BUDGET=${BUDGET:-100000}
+OPT=(--lr "${LR:-5e-4}" --lr-schedule "${SCHEDULE:-constant}" --warmup "${WARMUP:-0}" --curve 2)
+T=("$PY" experiments/table1.py --worlds "${WORLDS:-6}" --frames "${FRAMES:-200}" --budget "$BUDGET" "${OPT[@]}")
+L=("$PY" experiments/label_budget.py --table1 "$OUT/mixed" "${OPT[@]}" --threads 1)
+want() { [ "$STAGE" = all ] || [ "$STAGE" = "$1" ]; }
+both() { "$@" & }  # one of two runs at once; `wait` joins them and fails if either failed
+join() { local ok=0; for p in $(jobs -p); do wait "$p" || ok=1; done; return $ok; }
 
-for lr in 2e-4 5e-4 1e-3; do
-  "${T[@]}" --out "$OUT/sweep" --world-seed 7 --models sevae,vae --parallel --name "-lr$lr" --lr "$lr"
-done
-[ "${STAGE:-all}" = sweep ] && exit 0
-
-LR=${LR:-5e-4}
-# the fixed pipeline (clean and noisy renders, labels per image, weights per image) and the vanilla VAE
-"${T[@]}" --lr "$LR" --out "$OUT/mixed" --models sevae,vae --parallel
-# one factor at a time, on the same worlds
-"${T[@]}" --lr "$LR" --out "$OUT/mixed" --models sevae --name -world-labels --label-unit world
-"${T[@]}" --lr "$LR" --out "$OUT/mixed" --models sevae --name -batch-weights --weights batch
-# the upper bound: thin labels on every training image
-"${T[@]}" --lr "$LR" --out "$OUT/mixed" --models sevae --name -all-labelled --labeled-share 1
-# the fixed pipeline's labels again, and every checkpoint of the folder in one table
-"${T[@]}" --lr "$LR" --out "$OUT/mixed" --models sevae,vae --compare \
-  "$OUT/mixed/sevae-world-labels/last.pt" "$OUT/mixed/sevae-batch-weights/last.pt" \
-  "$OUT/mixed/sevae-all-labelled/last.pt"
-# noisy renders only, as the seVAE trained before (other images: a folder of its own)
-"${T[@]}" --lr "$LR" --out "$OUT/noisy-only" --models sevae --clean-share 0
+if [ "$STAGE" = sweep ]; then
+  for lr in 2e-4 5e-4 1e-3; do
+    "${T[@]}" --out "$OUT/sweep" --world-seed 7 --models sevae,vae --parallel --name "-lr$lr" --lr "$lr"
+  done
+  exit 0
+fi
+if want fixes || want labels || want suggest; then
+  # the fixed pipeline (clean and noisy renders, labels per image, weights per image) and the vanilla VAE
+  "${T[@]}" --out "$OUT/mixed" --models sevae,vae --parallel
+fi
+if want labels; then
+  "${L[@]}" --mode proposals --prepare-only  # its copy of the store, before the labels are re-shared
+  both "${T[@]}" --out "$OUT/mixed" --models sevae --name -all-labelled --labeled-share 1 --threads 1
+  both "${L[@]}" --mode proposals --budget "$BUDGET"
+  join
+fi
+if want suggest; then
+  both "${L[@]}" --mode suggest --count "${COUNT:-200}" --budget "${SUGGEST_BUDGET:-$BUDGET}"
+  both "${L[@]}" --mode random --count "${COUNT:-200}" --budget "${SUGGEST_BUDGET:-$BUDGET}"
+  join
+fi
+if want fixes; then
+  both "${T[@]}" --out "$OUT/mixed" --models sevae --name -world-labels --label-unit world --threads 1
+  both "${T[@]}" --out "$OUT/noisy-only" --models sevae --clean-share 0 --threads 1
+  join
+  "${T[@]}" --out "$OUT/mixed" --models sevae --name -batch-weights --weights batch
+fi
+if want diagnose || [ "$STAGE" = all ]; then
+  ckpts=()
+  for c in "$OUT"/mixed/{sevae,vae}*/last.pt "$OUT"/mixed-*/sevae-*/last.pt; do [ -f "$c" ] && ckpts+=("$c"); done
+  "$PY" experiments/diagnose.py --table1 "$OUT/mixed" "${ckpts[@]}"
+fi

@@ -205,6 +205,7 @@ class ModelJob:
     weights: str = "image"
     lr_schedule: str = "constant"
     warmup: int = 0
+    proposals: bool = False  # proposals weigh as thin labels on frames without ground truth
 
 
 def _curve_rows(path: Path) -> list[dict[str, str]]:
@@ -237,6 +238,7 @@ def train_model(job: ModelJob) -> str:
             lr_schedule=job.lr_schedule,
             warmup=job.warmup,
             weights=job.weights,
+            proposals=job.proposals,
             size="135x240",
             vanilla=job.vanilla,
             workers=1 if job.threads < 2 else 2,

@@ -6,8 +6,9 @@ recordings) gets ``width_m`` measured from the mask and depth (`measure_width_m`
 without depth or beyond the sensor range count for nothing: the paper does not label objects
 beyond range, and the store already clears instance ids where depth is invalid.
 
-`propose` looks for thin structures in real frames that have no ground-truth labels, from
-depth alone: depth-continuous regions (connected components of pixels not on the far side of
+`propose` looks for thin structures in frames that have no ground-truth labels, from depth
+alone (any source: a real recording has none, a simulated frame none once its labels are
+withheld): depth-continuous regions (connected components of pixels not on the far side of
 a depth jump), at least `min_pixels` large and narrower than the threshold. They are written
 as instances whose objects row has label ``proposed`` and ``thin`` false, so nothing that
 reads ``thin`` mistakes them for ground truth; the loss weights use them only when asked
@@ -48,7 +49,6 @@ __all__ = [
 ]
 
 TRUE_WIDTH_KINDS = ("sim",)  # sources whose objects/width_m is the true cross-section
-REAL_KINDS = ("realsense", "ros")  # sources with unlabeled frames worth proposing on
 
 
 @dataclass
@@ -169,9 +169,10 @@ def propose(
     min_pixels: int = 40,
     on_shard: Callable[[str], None] | None = None,
 ) -> LabelReport:
-    """Write thin-structure proposals into the real frames that have no ground-truth objects.
+    """Write thin-structure proposals into the frames that have no ground-truth objects.
 
-    Only real recordings are searched (simulated and NYU frames come labeled). Earlier
+    Every shard is searched, frame by frame: simulated and NYU frames come labelled and are
+    skipped, unless their labels were withheld (an experiment's unlabelled share). Earlier
     proposals are replaced; ground-truth instances and rows are never touched. Frames are
     read 64 at a time, and only the proposals' pixels are kept in memory.
     """
@@ -181,9 +182,7 @@ def propose(
     store.require_writable()
     report = LabelReport()
     for sid in _shard_ids(store, shard_id):
-        counts = propose_shard(store, sid, max_width_m, min_pixels)
-        if counts is not None:
-            report.shards[sid] = counts
+        report.shards[sid] = propose_shard(store, sid, max_width_m, min_pixels)
         if on_shard is not None:  # every shard, searched or not: a progress bar counts them all
             on_shard(sid)
     return report
@@ -191,11 +190,9 @@ def propose(
 
 def propose_shard(
     store: Store, sid: str, max_width_m: float = DEFAULT_MAX_WIDTH_M, min_pixels: int = 40
-) -> dict[str, int] | None:
-    """`propose` on one shard: its unlabeled frames and proposals; None for a shard not searched."""
+) -> dict[str, int]:
+    """`propose` on one shard: its unlabeled frames and proposals."""
     shard = store.shard(sid)
-    if shard.kind not in REAL_KINDS:
-        return None
     found = _find_proposals(shard, max_width_m, min_pixels)
     obj = shard.objects()
     proposal = is_proposal(obj["label"])
@@ -242,7 +239,7 @@ def label_one(task: LabelTask) -> dict[str, int]:
     store = open_store(task.store, "a", task.storage_options)
     counts = label_shard(store, task.shard_id, task.max_width_m)
     if task.propose:
-        counts |= propose_shard(store, task.shard_id, task.max_width_m, task.min_pixels) or {}
+        counts |= propose_shard(store, task.shard_id, task.max_width_m, task.min_pixels)
     return counts
 
 

@@ -8,10 +8,17 @@ they cover, and how many of them are uncertain (small, or near the width limit).
 takes frames shard by shard in turn (best shard first), never two within `min_gap` frames of
 each other in one shard, so that N suggestions cover N different moments of as many
 recordings as there are, not one burst of neighbouring frames. Ties are broken by `seed`.
+
+Given the current seVAE's reconstruction error on each frame's proposal pixels
+(`depthkit.eval.proposal_error`, ``label suggest --model``), a frame also gains that error
+over its median across the frames: one a typical error, more where the model smears the
+proposed structures into the background and a label would teach it most.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,10 +56,15 @@ class FrameInterest:
     uncertain: int
     pixels: int
     score: float
+    error: float = math.nan  # the seVAE's MSE on the proposal pixels over its median (if given)
 
 
-def frame_interest(store: Store, sid: str, cfg: SuggestConfig) -> list[FrameInterest]:
-    """Every frame of shard `sid` without ground-truth objects, with its interest."""
+Errors = Mapping[tuple[str, int], float]  # (shard, frame) -> reconstruction error on proposals
+
+
+def frame_interest(store: Store, sid: str, cfg: SuggestConfig, errors: Errors | None = None) -> list[FrameInterest]:
+    """Every frame of shard `sid` without ground-truth objects, with its interest
+    (`errors`: reconstruction errors already divided by their median)."""
     shard = store.shard(sid)
     obj = shard.objects()
     proposal = is_proposal(obj["label"])
@@ -68,17 +80,28 @@ def frame_interest(store: Store, sid: str, cfg: SuggestConfig) -> list[FrameInte
     area = store.meta.height * store.meta.width
     # structures count most, unsure ones twice (a person settles them), coverage breaks ties
     score = count + uncertain + pixels / area
-    return [
-        FrameInterest(sid, f, int(count[f]), int(uncertain[f]), int(pixels[f]), float(score[f]))
-        for f in range(n)
-        if not labelled[f]
-    ]
+    errors = errors or {}
+    out = []
+    for f in range(n):
+        if labelled[f]:
+            continue
+        error = errors.get((sid, f), math.nan)
+        gain = 0.0 if math.isnan(error) else error
+        out.append(
+            FrameInterest(sid, f, int(count[f]), int(uncertain[f]), int(pixels[f]), float(score[f]) + gain, error)
+        )
+    return out
 
 
-def suggest_frames(store: Store, cfg: SuggestConfig, shard_ids: list[str] | None = None) -> list[FrameInterest]:
-    """`cfg.count` frames to label (fewer if fewer qualify), spread over shards; in the order picked."""
+def suggest_frames(
+    store: Store, cfg: SuggestConfig, shard_ids: list[str] | None = None, errors: Errors | None = None
+) -> list[FrameInterest]:
+    """`cfg.count` frames to label (fewer if fewer qualify), spread over shards; in the order picked.
+    `errors`: the seVAE's reconstruction error on each frame's proposal pixels (optional)."""
     ids = shard_ids or store.shard_ids()
-    per_shard = {sid: frame_interest(store, sid, cfg) for sid in ids}
+    typical = float(np.median(list(errors.values()))) if errors else 0.0
+    scaled = {k: v / typical for k, v in errors.items()} if errors and typical > 0 else None
+    per_shard = {sid: frame_interest(store, sid, cfg, scaled) for sid in ids}
     if not any(f.proposals for frames in per_shard.values() for f in frames):
         raise LabelError(
             f"{store.path}: no proposals on unlabelled frames to rank; run 'depthkit label auto {store.path} --propose'"

@@ -150,3 +150,38 @@ def test_table2_flies_the_table_again_with_a_noisy_flight_camera(tmp_path: Path)
     assert "| oracle |" in noisy and "noisy flight camera" in noisy
     assert (tmp_path / "sensor-noise" / "table.md").read_text() == noisy
     assert not (tmp_path / "table.md").exists() and (tmp_path / "nav-sensor-noise" / "oracle" / "runs.jsonl").is_file()
+
+
+def test_withheld_labels_leave_no_trace_and_come_back_as_rendered(tmp_path: Path) -> None:
+    """`label_budget.py` withholds a frame's labels as a real frame has none (no ids, no rows),
+    and a frame 'labelled by a person' gets exactly its rendered truth back."""
+    import shutil
+
+    import numpy as np
+
+    from depthkit.store import open_store
+
+    _table1()  # label_budget imports it by name, as when run from experiments/
+    spec = importlib.util.spec_from_file_location("label_budget", ROOT / "experiments" / "label_budget.py")
+    assert spec is not None and spec.loader is not None
+    budget = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(budget)
+    store = create_store(tmp_path / "s.zarr", height=36, width=48)
+    add_sequence(store, "sim0", 6, kind="sim", rods=True)
+    shutil.copytree(tmp_path / "s.zarr", tmp_path / "truth.zarr")
+    truth = open_store(tmp_path / "truth.zarr")
+    rendered = truth.shard("sim0").read(["instances"])["instances"]
+    budget.withhold(store, "sim0", np.array([1, 3, 4]))
+    shard = open_store(tmp_path / "s.zarr").shard("sim0")
+    inst = shard.read(["instances"])["instances"]
+    assert sorted(set(shard.objects()["frame"].tolist())) == [0, 2, 5]
+    assert not inst[[1, 3, 4]].any() and np.array_equal(inst[[0, 2, 5]], rendered[[0, 2, 5]])
+    assert budget.proposal_pixels(store, truth, {"sim0": np.array([1, 3, 4])})["pixel_recall"] == 0
+    budget.restore(store, truth, "sim0", np.array([3]))
+    shard = open_store(tmp_path / "s.zarr").shard("sim0")
+    obj, want = shard.objects(), truth.shard("sim0").objects()
+    rows = obj["frame"] == 3
+    assert obj["instance"][rows].tolist() == want["instance"][want["frame"] == 3].tolist()
+    assert obj["thin"][rows].tolist() == [True, False]  # the rod by its width, the box not
+    inst = shard.read(["instances"])["instances"]
+    assert np.array_equal(inst[3], rendered[3]) and not inst[[1, 4]].any()

@@ -151,11 +151,19 @@ def test_proposals_on_unlabeled_real_frames(tmp_path: Path) -> None:
     assert int((obj2["label"] == PROPOSED_LABEL).sum()) == n_props
 
 
-def test_proposals_skip_labeled_sources(tmp_path: Path) -> None:
-    synthetic_store(tmp_path / "s.zarr", n=1, labels=False)
+def test_proposals_skip_labeled_frames_of_any_source(tmp_path: Path) -> None:
+    synthetic_store(tmp_path / "s.zarr", n=2)  # simulated frames with their labels
     before = tree_digest(tmp_path / "s.zarr")
-    assert propose(open_store(tmp_path / "s.zarr", "a")).shards == {}
+    report = propose(open_store(tmp_path / "s.zarr", "a"))
+    assert report.shards == {"rec": {"frames": 0, "proposals": 0}}
     assert tree_digest(tmp_path / "s.zarr") == before
+
+
+def test_proposals_on_simulated_frames_whose_labels_were_withheld(tmp_path: Path) -> None:
+    store = synthetic_store(tmp_path / "s.zarr", n=2, labels=False)
+    assert propose(store).total("proposals") > 0
+    obj = open_store(tmp_path / "s.zarr").shard("rec").objects()
+    assert (obj["label"] == PROPOSED_LABEL).all() and set(obj["frame"].tolist()) == {0, 1}
 
 
 def test_blockwise_rewrite_over_several_zarr_shards(tmp_path: Path) -> None:

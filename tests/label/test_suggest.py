@@ -97,3 +97,43 @@ def test_cli_refuses_an_unknown_shard_and_leaves_the_store(tmp_path: Path) -> No
     result = CliRunner().invoke(app, ["label", "suggest", str(path), "--out", str(tmp_path / "o"), "--shard", "nope"])
     assert result.exit_code == 2 and "nope" in result.output and "Traceback" not in result.output
     assert tree_digest(path) == digest
+
+
+def test_a_large_reconstruction_error_ranks_a_frame_up(tmp_path: Path) -> None:
+    store = recordings(tmp_path / "s.zarr")
+    cfg = SuggestConfig(count=4, seed=0, min_gap=3)
+    plain = suggest_frames(store, cfg, ["b"])
+    late = max(range(12), key=lambda f: f not in {c.frame for c in plain})  # a frame not picked before
+    errors = {("b", f): 1.0 for f in range(12)} | {("b", late): 50.0}
+    chosen = suggest_frames(store, cfg, ["b"], errors)
+    assert chosen[0].frame == late and chosen[0].error == 50.0  # over the median, 1.0
+    assert all(c.error == 1.0 for c in chosen[1:])
+    assert suggest_frames(store, cfg, ["b"], {}) == plain  # no errors: the proposals alone rank
+
+
+def test_proposal_errors_cover_the_unlabelled_frames_with_proposals(tmp_path: Path) -> None:
+    import torch
+
+    from depthkit.eval.proposal_error import proposal_errors
+    from depthkit.models.checkpoint import save_checkpoint
+    from depthkit.models.sevae import SeVAE, SeVAEModelConfig
+
+    path = tmp_path / "s.zarr"
+    store = recordings(path, n=6)
+    torch.manual_seed(0)
+    state = {"model_config": SeVAEModelConfig(size="36x64").to_dict(), "model": SeVAE(36, 64).state_dict()}
+    ckpt = save_checkpoint(tmp_path / "m.pt", state)
+    seen: list[tuple[int, int]] = []
+    errors = proposal_errors(path, ckpt, batch=4, on_batch=lambda done, total: seen.append((done, total)))
+    proposed = set()
+    for sid in ("a", "b"):
+        obj = store.shard(sid).objects()
+        proposed |= {(sid, int(f)) for f, lab in zip(obj["frame"], obj["label"], strict=True) if lab == PROPOSED_LABEL}
+    assert set(errors) == proposed - {("a", 0), ("a", 5)} and proposed - set(errors) <= {("a", 0), ("a", 5)}
+    assert all(0 < e < 1 for e in errors.values())  # depth in [0, 1]
+    assert seen[-1] == (len(errors), len(errors))
+    result = CliRunner().invoke(
+        app, ["label", "suggest", str(path), "--count", "2", "--out", str(tmp_path / "o"), "--model", str(ckpt)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "x the median" in result.output
