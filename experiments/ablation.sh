@@ -41,7 +41,7 @@ join() { local ok=0; for p in $(jobs -p); do wait "$p" || ok=1; done; return $ok
 
 if [ "$STAGE" = sweep ]; then
   for lr in 2e-4 5e-4 1e-3; do
-    "${T[@]}" --out "$OUT/sweep" --world-seed 7 --models sevae,vae --parallel --name "-lr$lr" --lr "$lr"
+    "${T[@]}" --out "$OUT/sweep" --world-seed 7 --models sevae,vae --parallel --name="-lr$lr" --lr "$lr"
   done
   exit 0
 fi
@@ -51,7 +51,7 @@ if want fixes || want labels || want suggest; then
 fi
 if want labels; then
   "${L[@]}" --mode proposals --prepare-only  # its copy of the store, before the labels are re-shared
-  both "${T[@]}" --out "$OUT/mixed" --models sevae --name -all-labelled --labeled-share 1 --threads 1
+  both "${T[@]}" --out "$OUT/mixed" --models sevae --name=-all-labelled --labeled-share 1 --threads 1
   both "${L[@]}" --mode proposals --budget "$BUDGET"
   join
 fi
@@ -61,10 +61,10 @@ if want suggest; then
   join
 fi
 if want fixes; then
-  both "${T[@]}" --out "$OUT/mixed" --models sevae --name -world-labels --label-unit world --threads 1
+  both "${T[@]}" --out "$OUT/mixed" --models sevae --name=-world-labels --label-unit world --threads 1
   both "${T[@]}" --out "$OUT/noisy-only" --models sevae --clean-share 0 --threads 1
   join
-  "${T[@]}" --out "$OUT/mixed" --models sevae --name -batch-weights --weights batch
+  "${T[@]}" --out "$OUT/mixed" --models sevae --name=-batch-weights --weights batch
 fi
 if want diagnose || [ "$STAGE" = all ]; then
   ckpts=()

@@ -14,8 +14,11 @@ copy of its store with every thin label restored from the objects' widths, the t
 - and, for the seVAEs, the distance between the latent means of a view's clean and noisy
   renders against the distance between neighbouring clean frames (median over views).
 
+Validation MSE and its ratios to the `--reference` run (the vanilla VAE) and to the FFT come
+with 95 % block-bootstrap intervals over the validation frames.
+
 Usage: python experiments/diagnose.py --table1 experiments/out/table1 CKPT [CKPT ...]
-       [--out DIR] [--labeled-share 0.333] [--label-seed 0] [--batch 16]
+       [--out DIR] [--labeled-share 0.333] [--label-seed 0] [--batch 16] [--reference vae]
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import argparse
 import json
 import shutil
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +37,7 @@ from table1 import SPLIT, share_labels
 from depthkit.data import load_split
 from depthkit.data.dataset import StoreDataset
 from depthkit.data.loader import make_loader
+from depthkit.figures import new_figure, save_figure
 from depthkit.label.weights import WeightConfig
 from depthkit.models.fft import fft_baseline
 from depthkit.models.input import batch_to_input
@@ -76,8 +81,11 @@ class Tally:
         return self.sse[key] / self.n[key] if self.n[key] else float("nan")
 
 
-def diagnose(path: Path, labelled: dict[str, set[int]], checkpoint: Path | None, batch: int) -> dict[str, float]:
-    """The figures of one checkpoint (None: the FFT) on the truth store."""
+def diagnose(
+    path: Path, labelled: dict[str, set[int]], checkpoint: Path | None, batch: int
+) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """The figures of one checkpoint (None: the FFT) on the truth store, and per validation
+    frame ("shard:frame") its thin and entire-image squared error sums and pixel counts."""
     store = open_store(path)
     max_depth = store.meta.max_depth_m
     noisy = {
@@ -88,6 +96,7 @@ def diagnose(path: Path, labelled: dict[str, set[int]], checkpoint: Path | None,
     model = load_model(checkpoint)[0].eval() if checkpoint is not None else None
     hw = model.size if model is not None else (135, 240)
     tally = Tally()
+    per_frame: dict[str, list[float]] = {}
     twins: dict[tuple[str, int, bool], dict[str, torch.Tensor]] = {}
     for side in ("train", "val"):
         ds = StoreDataset(path, SPLIT, side, weights=WeightConfig(p_min=0))
@@ -112,6 +121,12 @@ def diagnose(path: Path, labelled: dict[str, set[int]], checkpoint: Path | None,
                     continue
                 render = "noisy" if noisy[sid] else "clean"
                 tally.add("entire, val", err[j], valid[j])
+                per_frame[f"{sid}:{f}"] = [
+                    float(err[j][thin[j]].sum()),
+                    int(thin[j].sum()),
+                    float(err[j][valid[j]].sum()),
+                    int(valid[j].sum()),
+                ]
                 tally.add(f"thin, val {render}", err[j], thin[j])
                 tally.add(f"entire, val {render}", err[j], valid[j])
                 depth = x[j] * max_depth
@@ -147,7 +162,72 @@ def diagnose(path: Path, labelled: dict[str, set[int]], checkpoint: Path | None,
         figures["mu distance ratio, clean-noisy / neighbours (median of ratios)"] = float(
             np.median(np.asarray(near) / np.maximum(np.asarray(apart), 1e-9))
         )
-    return figures
+    return figures, per_frame
+
+
+def intervals(frames: dict[str, dict[str, list[float]]], reference: str, resamples: int = 2000, block: int = 10) -> str:
+    """Validation MSE and ratios with 95 % block-bootstrap intervals: blocks of `block`
+    consecutive frames of one shard are drawn with replacement (neighbouring frames are alike,
+    so frames one by one would make the intervals too narrow); ratios are paired, every
+    method on the same draw."""
+    keys = sorted(next(iter(frames.values())))
+    blocks: dict[tuple[str, int], list[int]] = defaultdict(list)
+    for i, key in enumerate(keys):
+        sid, f = key.rsplit(":", 1)
+        blocks[(sid, int(f) // block)].append(i)
+    groups = list(blocks.values())
+    rng = np.random.default_rng(0)
+    draws = [np.concatenate([groups[g] for g in rng.integers(0, len(groups), len(groups))]) for _ in range(resamples)]
+    table = {name: np.array([f[k] for k in keys], np.float64) for name, f in frames.items()}
+
+    def mse(name: str, col: int, idx: np.ndarray) -> float:
+        a = table[name][idx]
+        return float(a[:, col].sum() / max(a[:, col + 1].sum(), 1))
+
+    def cell(fn: Callable[[np.ndarray], float]) -> str:
+        point = fn(np.arange(len(keys)))
+        lo, hi = np.percentile([fn(d) for d in draws], [2.5, 97.5])
+        return f"{point:.4g} ({lo:.3g}-{hi:.3g})"
+
+    lines = [
+        f"| method | thin MSE | entire MSE | thin / {reference} | entire / {reference} | thin / FFT |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for name in table:
+        cells = [cell(lambda d, n=name: mse(n, 0, d)), cell(lambda d, n=name: mse(n, 2, d))]
+        for col, ref in ((0, reference), (2, reference), (0, "FFT")):
+            ok = ref in table and ref != name
+            cells.append(cell(lambda d, n=name, c=col, r=ref: mse(n, c, d) / mse(r, c, d)) if ok else "")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+PICTURED = (
+    ("thin, val", "all"),
+    ("thin, val < 3 m", "< 3 m"),
+    ("thin, val 3-6 m", "3-6 m"),
+    ("thin, val >= 6 m", ">= 6 m"),
+    ("twin thin, noise kept", "noise kept"),
+    ("twin thin, noise dropped", "noise dropped"),
+)
+
+
+def save_bars(path: Path, columns: dict[str, dict[str, float]]) -> Path:
+    """Thin-pixel MSE per region and method as grouped bars."""
+    fig = new_figure(1100, 520)
+    ax = fig.add_subplot(1, 1, 1)
+    width = 0.8 / max(len(columns), 1)
+    x = np.arange(len(PICTURED))
+    for i, (name, figures) in enumerate(columns.items()):
+        ax.bar(
+            x + (i - (len(columns) - 1) / 2) * width, [figures.get(k, np.nan) for k, _ in PICTURED], width, label=name
+        )
+    ax.set_xticks(x, [label for _, label in PICTURED])
+    ax.set_ylabel("thin-pixel MSE (depth in [0, 1])")
+    ax.set_xlabel("validation thin pixels: all, by distance; noisy renders against their clean twin")
+    ax.legend(fontsize="small")
+    ax.grid(axis="y", alpha=0.3)
+    return save_figure(path, fig, title="Where thin obstacles are lost", description="experiments/diagnose.py")
 
 
 def main() -> None:
@@ -158,24 +238,30 @@ def main() -> None:
     ap.add_argument("--labeled-share", type=float, default=1 / 3)
     ap.add_argument("--label-seed", type=int, default=0)
     ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--reference", default="vae", help="the run folder that ratios are taken to")
     args = ap.parse_args()
     out = Path(args.out or f"{args.table1}/diagnose")
     out.mkdir(parents=True, exist_ok=True)
     path, labelled = truth_copy(Path(args.table1), out, args.labeled_share, args.label_seed)
     columns: dict[str, dict[str, float]] = {}
+    frames: dict[str, dict[str, list[float]]] = {}
     for name, ckpt in [("FFT", None), *((Path(c).parent.name, Path(c)) for c in args.checkpoints)]:
         done = out / f"{name}.json"  # kept: a run again adds checkpoints without redoing these
         if not done.is_file() or (ckpt is not None and done.stat().st_mtime < ckpt.stat().st_mtime):
-            done.write_text(json.dumps(diagnose(path, labelled, ckpt, args.batch)))
+            figures, per_frame = diagnose(path, labelled, ckpt, args.batch)
+            done.write_text(json.dumps({"figures": figures, "frames": per_frame}))
             print(f"{name}: done", flush=True)
-        columns[name] = json.loads(done.read_text())
+        kept = json.loads(done.read_text())
+        columns[name], frames[name] = kept["figures"], kept["frames"]
     rows = sorted({k for c in columns.values() for k in c})
     lines = ["| figure | " + " | ".join(columns) + " |", "| --- |" + " --- |" * len(columns)]
     for row in rows:
         cells = [f"{c[row]:.4g}" if row in c and np.isfinite(c[row]) else "" for c in columns.values()]
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     md = "\n".join(lines) + "\n"
+    md += "\nValidation, simulated frames, 95 % block-bootstrap intervals:\n\n" + intervals(frames, args.reference)
     (out / "diagnose.md").write_text(md)
+    save_bars(out / "diagnose.png", columns)
     (out / "diagnose.json").write_text(json.dumps(columns, indent=1))
     print(md)
 

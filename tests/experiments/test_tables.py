@@ -185,3 +185,25 @@ def test_withheld_labels_leave_no_trace_and_come_back_as_rendered(tmp_path: Path
     assert obj["thin"][rows].tolist() == [True, False]  # the rod by its width, the box not
     inst = shard.read(["instances"])["instances"]
     assert np.array_equal(inst[3], rendered[3]) and not inst[[1, 4]].any()
+
+
+def test_diagnose_intervals_are_paired_block_bootstraps() -> None:
+    _table1()
+    spec = importlib.util.spec_from_file_location("diagnose", ROOT / "experiments" / "diagnose.py")
+    assert spec is not None and spec.loader is not None
+    diagnose = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diagnose)
+    rng = __import__("numpy").random.default_rng(0)
+    keys = [f"s{s}:{f}" for s in range(3) for f in range(40)]
+    base = {k: [float(rng.uniform(1, 2)), 10, float(rng.uniform(5, 6)), 100] for k in keys}
+    frames = {
+        "FFT": {k: [2 * v[0], 10, v[2], 100] for k, v in base.items()},
+        "vae": base,
+        "same": dict(base),
+    }
+    md = diagnose.intervals(frames, "vae", resamples=200)
+    rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:] for line in md.splitlines()[2:]}
+    assert rows["same"][2].startswith("1 (1-1)")  # paired: a copy of the reference is 1 on every draw
+    assert rows["FFT"][2].startswith("2 (2-2)") and rows["vae"][4].startswith("0.5 (0.5-0.5)")
+    point = sum(v[0] for v in base.values()) / (10 * len(base))
+    assert rows["vae"][0].startswith(f"{point:.4g} (")
