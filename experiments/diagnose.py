@@ -88,11 +88,9 @@ def diagnose(
     frame ("shard:frame") its thin and entire-image squared error sums and pixel counts."""
     store = open_store(path)
     max_depth = store.meta.max_depth_m
-    noisy = {
-        sid: bool(store.shard(sid).attrs["extra"]["config"]["sensor_noise"])
-        for sid in store.shard_ids()
-        if store.shard(sid).kind == "sim"
-    }
+    sims = [store.shard(sid) for sid in store.shard_ids() if store.shard(sid).kind == "sim"]
+    noisy = {s.id: bool(s.attrs["extra"]["config"]["sensor_noise"]) for s in sims}
+    sequence = {s.id: str(s.attrs["sequence"]) for s in sims}
     model = load_model(checkpoint)[0].eval() if checkpoint is not None else None
     hw = model.size if model is not None else (135, 240)
     tally = Tally()
@@ -132,8 +130,7 @@ def diagnose(
                 depth = x[j] * max_depth
                 for lo, hi, name in BANDS:
                     tally.add(f"thin, val {name}", err[j], thin[j] & (depth >= lo) & (depth < hi))
-                seq = str(store.shard(sid).attrs["sequence"])
-                twins[(seq, f, noisy[sid])] = {
+                twins[(sequence[sid], f, noisy[sid])] = {
                     "x": x[j],
                     "thin": thin[j],
                     "valid": valid[j],

@@ -9,8 +9,11 @@ import pytest
 
 os.environ.setdefault("DEPTHKIT_QUIET", "1")
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"  # absent in a clone elsewhere
 FIXTURES = SHARED / "fixtures"
+REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
+# tests that read the real recording skip with this reason where ../shared/ is not there
+needs_real_bag = pytest.mark.skipif(not REAL_BAG.exists(), reason=f"real sample recording {REAL_BAG} is absent")
 
 
 def tree_digest(root: Path) -> str:

@@ -14,9 +14,8 @@ from depthkit.ingest.ros.align import ColorAligner, Extrinsics, chain_transform
 from depthkit.samples.ros import write_recording
 from depthkit.samples.ros_messages import quaternion
 from depthkit.store import Store, create_store
-from tests.conftest import FIXTURES
+from tests.conftest import REAL_BAG, needs_real_bag
 
-REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
 STORE_HW = (90, 160)
 DEPTH_HW, DEPTH_K = (180, 320), (200.0, 200.0, 159.5, 89.5)  # ~77 deg wide
 COLOR_HW, COLOR_K = (360, 640), (560.0, 560.0, 319.5, 179.5)  # ~59 deg wide
@@ -182,7 +181,7 @@ def test_aligner_leaves_pixels_without_depth_black() -> None:
     assert (out[5, 7] == 0).all() and (out[6, 7] == 200).all()
 
 
-@pytest.mark.skipif(not REAL_BAG.exists(), reason=f"real sample recording {REAL_BAG} is absent")
+@needs_real_bag
 def test_real_recorder_bag_extrinsics(tmp_path: Path) -> None:
     store = create_store(tmp_path / "s.zarr")
     result = ingest_recording(store, REAL_BAG)

@@ -11,7 +11,7 @@ from depthkit.geometry import Intrinsics, fit_frame
 from depthkit.ingest.ros import IngestOptions, ingest_many, ingest_recording
 from depthkit.samples.ros import write_demo_recording, write_recording
 from depthkit.store import Store
-from tests.conftest import FIXTURES, tree_digest
+from tests.conftest import REAL_BAG, needs_real_bag, tree_digest
 from tests.ingest.ros.helpers import (
     PERIOD,
     START,
@@ -24,9 +24,6 @@ from tests.ingest.ros.helpers import (
     expected_intrinsics,
     small_store,
 )
-
-REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
-needs_real_bag = pytest.mark.skipif(not REAL_BAG.exists(), reason=f"real sample recording {REAL_BAG} is absent")
 
 
 def _check_depth(store: Store, shard_id: str, source_m: list[np.ndarray]) -> None:

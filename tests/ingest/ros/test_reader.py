@@ -11,7 +11,7 @@ from depthkit.ingest.ros import IngestOptions, ingest_recording
 from depthkit.ingest.ros.reader import _RosbagsRecording, open_recording
 from depthkit.ingest.ros.stream import HEAD_BYTES
 from depthkit.samples.ros import write_recording
-from tests.conftest import FIXTURES
+from tests.conftest import REAL_BAG, needs_real_bag
 from tests.ingest.ros.helpers import (
     PERIOD,
     START,
@@ -23,8 +23,6 @@ from tests.ingest.ros.helpers import (
     expected_depth,
     small_store,
 )
-
-REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
 
 
 def _recording(tmp: Path, storage: str, compression: str) -> Path:
@@ -69,9 +67,8 @@ def test_an_uncompressed_ros1_bag_is_read_in_place(tmp_path: Path) -> None:
     assert 0 < sum(reads) < 24 * 512 < path.stat().st_size // 10
 
 
+@needs_real_bag
 def test_heads_of_the_real_recording_match_its_messages() -> None:
-    if not REAL_BAG.exists():
-        pytest.skip(f"{REAL_BAG} is absent (a clone without ../shared/)")
     with open_recording(REAL_BAG) as rec:
         topics = [t for t, info in rec.topics.items() if info.msgtype.endswith("Image")]
         whole = [(t, ns, bytes(raw[:HEAD_BYTES])) for t, ns, raw in rec.messages(topics)]

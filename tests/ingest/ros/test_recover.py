@@ -15,7 +15,7 @@ from depthkit.errors import DepthkitError
 from depthkit.ingest.ros import IngestOptions, ingest_recording
 from depthkit.samples.ros import write_recording
 from depthkit.store import Store, open_store
-from tests.conftest import FIXTURES, tree_digest
+from tests.conftest import REAL_BAG, needs_real_bag, tree_digest
 from tests.ingest.ros.helpers import (
     PERIOD,
     START,
@@ -28,7 +28,6 @@ from tests.ingest.ros.helpers import (
     small_store,
 )
 
-REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
 N = 24
 
 
@@ -201,7 +200,7 @@ def test_garbage_is_not_recovered(tmp_path: Path) -> None:
     assert not list(store.shard_ids())
 
 
-@pytest.mark.skipif(not REAL_BAG.exists(), reason=f"real sample recording {REAL_BAG} is absent")
+@needs_real_bag
 def test_real_recorder_bag_without_its_index(tmp_path: Path) -> None:
     bag = tmp_path / "real_cut.bag"
     bag.write_bytes(REAL_BAG.read_bytes())

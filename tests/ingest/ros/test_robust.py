@@ -21,13 +21,12 @@ from depthkit.ingest.ros import decode as dec
 from depthkit.samples import ros_messages as enc
 from depthkit.samples.ros import write_recording
 from depthkit.store import open_store
-from tests.conftest import FIXTURES, tree_digest
+from tests.conftest import REAL_BAG, needs_real_bag, tree_digest
 from tests.ingest.ros.helpers import PERIOD, START, K, as_units, depth_metres, expected_depth, small_store
 
 runner = CliRunner()
 IMAGE, COMPRESSED, INFO = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo"
 DEPTH = "/camera/depth/image_rect_raw"
-REAL_BAG = FIXTURES / "realsense" / "single_depth_color_640x480.bag"
 
 
 def _stored_m(store_path: Path, shard_id: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -377,7 +376,7 @@ def test_a_bad_colour_frame_is_stored_black_and_counted(tmp_path: Path) -> None:
     assert not got[1].any() and got[0].mean() > 150 and got[2].mean() > 150
 
 
-@pytest.mark.skipif(not REAL_BAG.exists(), reason=f"real sample recording {REAL_BAG} is absent")
+@needs_real_bag
 def test_a_bad_frame_in_the_real_recording(tmp_path: Path) -> None:
     """The real D435 sample rewritten message for message, its first depth frame cut to half its pixels."""
     out = tmp_path / "real_one_bad.bag"
