@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -33,6 +34,15 @@ def fails_on_one(item: int) -> int:
     if item == 1:
         raise InputError("rec-1: no depth stream")
     return item
+
+
+def waits_for_the_test(task: tuple[int, str]) -> int:
+    """Item 1 fails at once; the others wait for a mark the test leaves after the batch returns."""
+    item, mark = task
+    deadline = time.monotonic() + 60
+    while item != 1 and not os.path.exists(mark) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return fails_on_one(item)
 
 
 @pytest.fixture(scope="module")
@@ -70,12 +80,23 @@ def test_on_dask_outcomes_keep_input_order(scheduler: str) -> None:
 
 
 @pytest.mark.parametrize("where", ["here", "dask"])
-def test_fail_fast_reports_the_rest_as_not_run(scheduler: str, where: str) -> None:
-    outcomes = run_tasks(fails_on_one, [0, 1], fail_fast=True, scheduler=scheduler if where == "dask" else None)
-    assert [o.ok for o in outcomes] == [True, False]
-    assert outcomes[1].error == "rec-1: no depth stream"
-    here = run_tasks(fails_on_one, [1, 2, 3], fail_fast=True)
-    assert [o.error for o in here] == ["rec-1: no depth stream"] + ["not run: an earlier task failed (--fail-fast)"] * 2
+def test_fail_fast_reports_the_rest_as_not_run(scheduler: str, where: str, tmp_path: Path) -> None:
+    mark = tmp_path / "batch-returned"
+    try:  # item 2 cannot finish before the batch returns: which ends first is not a race
+        outcomes = run_tasks(
+            waits_for_the_test,
+            [(1, str(mark)), (2, str(mark))],
+            fail_fast=True,
+            scheduler=scheduler if where == "dask" else None,
+        )
+    finally:
+        mark.touch()  # lets a cancelled task still running on a worker end
+    assert [o.error for o in outcomes] == ["rec-1: no depth stream", "not run: an earlier task failed (--fail-fast)"]
+    here = run_tasks(fails_on_one, [0, 1, 2, 3], fail_fast=True)
+    assert [o.ok for o in here] == [True, False, False, False]
+    assert [o.error for o in here[1:]] == ["rec-1: no depth stream"] + [
+        "not run: an earlier task failed (--fail-fast)"
+    ] * 2
 
 
 def test_workers_start_their_own_local_cluster() -> None:
