@@ -16,16 +16,18 @@
 #
 # Stages (STAGE=sweep|fixes|labels|suggest|diagnose|all, default all):
 #   sweep    the learning rate, the same for both VAEs, on worlds of another seed (--world-seed 7)
-#   fixes    the fixed pipeline and the vanilla VAE; then labels per world, weights per batch,
-#            labels on every image (the upper bound), noisy renders only (a folder of its own)
+#   fixes    the fixed pipeline and the vanilla VAE; then labels per world, weights per batch and
+#            noisy renders only, each on a fork of the mixed folder (table1.py --fork-from)
 #   labels   a third hand-labelled plus proposals on the rest (label_budget.py --mode proposals)
 #            beside the upper bound
 #   suggest  COUNT frames labelled as `label suggest` picks them against COUNT picked at random
+#            (SEED=k: a replicate with its own random draw and training seed)
 #   diagnose the breakdown of every checkpoint made so far
 # Fixes 1 (weights from valid pixels) and 2 (the paper's grids at 135x240) have no switch back.
 #
 # Usage: bash experiments/ablation.sh [OUT] (default experiments/out/ablation); BUDGET=100000
-# WORLDS=6 FRAMES=200 LR=5e-4 SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET override.
+# WORLDS=6 FRAMES=200 LR=5e-4 SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET SEED=0
+# override.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-experiments/out/ablation}
@@ -56,18 +58,22 @@ if want labels; then
   join
 fi
 if want suggest; then
-  both "${L[@]}" --mode suggest --count "${COUNT:-200}" --budget "${SUGGEST_BUDGET:-$BUDGET}"
-  both "${L[@]}" --mode random --count "${COUNT:-200}" --budget "${SUGGEST_BUDGET:-$BUDGET}"
+  S=(--count "${COUNT:-200}" --budget "${SUGGEST_BUDGET:-$BUDGET}")
+  [ "${SEED:-0}" = 0 ] || S+=(--seed "$SEED" --train-seed "$SEED")  # a replicate: its own draw and training seed
+  sfx=$([ "${SEED:-0}" = 0 ] && echo "" || echo "-s$SEED")
+  both "${L[@]}" --mode suggest "${S[@]}" --out "$OUT/mixed-suggest$sfx"
+  both "${L[@]}" --mode random "${S[@]}" --out "$OUT/mixed-random$sfx"
   join
 fi
-if want fixes; then
-  both "${T[@]}" --out "$OUT/mixed" --models sevae --name=-world-labels --label-unit world --threads 1
-  both "${T[@]}" --out "$OUT/noisy-only" --models sevae --clean-share 0 --threads 1
+if want fixes; then  # forks of the mixed folder: the same worlds, split and validation frames, trained at once
+  F=(--models sevae --threads 1 --fork-from "$OUT/mixed")
+  both "${T[@]}" --out "$OUT/mixed-world" "${F[@]}" --name=-world-labels --label-unit world
+  both "${T[@]}" --out "$OUT/mixed-batch" "${F[@]}" --name=-batch-weights --weights batch
   join
-  "${T[@]}" --out "$OUT/mixed" --models sevae --name=-batch-weights --weights batch
+  "${T[@]}" --out "$OUT/noisy-only" "${F[@]}" --clean-share 0 --name=-noisy-only
 fi
 if want diagnose || [ "$STAGE" = all ]; then
   ckpts=()
-  for c in "$OUT"/mixed/{sevae,vae}*/last.pt "$OUT"/mixed-*/sevae-*/last.pt; do [ -f "$c" ] && ckpts+=("$c"); done
+  for c in "$OUT"/mixed/{sevae,vae}*/last.pt "$OUT"/{mixed-*,noisy-only}/sevae-*/last.pt; do [ -f "$c" ] && ckpts+=("$c"); done
   "$PY" experiments/diagnose.py --table1 "$OUT/mixed" "${ckpts[@]}"
 fi

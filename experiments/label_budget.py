@@ -188,6 +188,7 @@ def main() -> None:
     ap.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
     ap.add_argument("--warmup", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--train-seed", type=int, default=0, help="the seVAE's initial weights and batch order")
     ap.add_argument("--compare", nargs="*", default=[], help="checkpoints to evaluate beside this one")
     ap.add_argument("--prepare-only", action="store_true", help="make the store's labels, train nothing")
     args = ap.parse_args()
@@ -216,6 +217,7 @@ def main() -> None:
         lr_schedule=args.lr_schedule,
         warmup=args.warmup,
         proposals=args.mode == "proposals" or args.with_proposals,
+        seed=args.train_seed,
     )
     checkpoint = Path(train_model(job))
     recon = evaluate_recon(

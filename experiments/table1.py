@@ -31,11 +31,16 @@ the table. ``--parallel`` trains the two models at once, one process each with h
 threads (on a CPU that beats one model after the other). Every step resumes: run the same
 command again after an interruption.
 
+``--fork-from DIR`` starts ``--out`` from a copy of DIR's store: the same worlds, split and
+validation frames, so runs that differ in their labels or options can train at once without
+re-sharing each other's labels; with ``--clean-share 0`` the fork's clean training-side
+renders are removed, and training sees the noisy renders only.
+
 Usage: python experiments/table1.py [--out experiments/out/table1] [--presets sparse,medium,dense]
        [--worlds 17] [--frames 200] [--budget 600000] [--curve 6] [--labeled-share 0.333]
        [--label-unit image|world] [--clean-share 0.5] [--weights image|batch] [--world-seed 1]
        [--lr 5e-4] [--lr-schedule constant|cosine] [--warmup 0]
-       [--models sevae,vae] [--parallel] [--compare CKPT ...]
+       [--models sevae,vae] [--parallel] [--seed 0] [--fork-from DIR] [--compare CKPT ...]
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ import csv
 import math
 import multiprocessing as mp
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,7 +64,7 @@ from depthkit.ingest.ros import ingest_many
 from depthkit.ingest.sim import ingest_sim
 from depthkit.label.rewrite import rewrite_labels
 from depthkit.sim import THIN_LIMIT_M
-from depthkit.store import Store, create_store
+from depthkit.store import Store, create_store, open_store
 from depthkit.train import SeVAEConfig, train_sevae
 from depthkit.train.curves import save_line_chart
 
@@ -206,6 +212,7 @@ class ModelJob:
     lr_schedule: str = "constant"
     warmup: int = 0
     proposals: bool = False  # proposals weigh as thin labels on frames without ground truth
+    seed: int = 0  # the training's own: initial weights and batch order
 
 
 def _curve_rows(path: Path) -> list[dict[str, str]]:
@@ -239,6 +246,7 @@ def train_model(job: ModelJob) -> str:
             warmup=job.warmup,
             weights=job.weights,
             proposals=job.proposals,
+            seed=job.seed,
             size="135x240",
             vanilla=job.vanilla,
             workers=1 if job.threads < 2 else 2,
@@ -303,6 +311,27 @@ def save_curves(out: Path, names: list[str]) -> None:
         )
 
 
+def fork(source: Path, out: Path, clean_share: float) -> None:
+    """`out`'s store as a copy of `source`'s (once), without clean training renders when
+    `clean_share` is 0; the split and the validation side are the source's."""
+    path = out / "store.zarr"
+    if path.exists():
+        return
+    if not (source / "store.zarr").is_dir():
+        raise SystemExit(f"{source / 'store.zarr'}: no store to fork; run experiments/table1.py --out {source} first")
+    partial = out / "store.zarr.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(source / "store.zarr", partial)
+    if clean_share == 0:
+        store = open_store(partial, "a")
+        split = load_split(store, SPLIT)
+        for shard in list(store.shards("sim")):
+            clean = not shard.extra.get("config", {}).get("sensor_noise", True)
+            if clean and split.side_of_sequence(shard.sequence) == "train":
+                store.remove_shard(shard.id)
+    partial.rename(path)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="experiments/out/table1")
@@ -327,9 +356,14 @@ def main() -> None:
     ap.add_argument("--parallel", action="store_true", help="train the models at once, one process each")
     ap.add_argument("--threads", type=int, default=0, help="torch threads per training (default: shared out)")
     ap.add_argument("--compare", nargs="*", default=[], help="more checkpoints to evaluate beside these")
+    ap.add_argument("--seed", type=int, default=0, help="the trainings' initial weights and batch order")
+    ap.add_argument("--fork-from", default="", help="start from a copy of this table1.py folder's store")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
+    if args.fork_from:
+        out.mkdir(parents=True, exist_ok=True)
+        fork(Path(args.fork_from), out, args.clean_share)
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     train_frames = prepare(
         out,
@@ -362,6 +396,7 @@ def main() -> None:
             weights=args.weights,
             lr_schedule=args.lr_schedule,
             warmup=args.warmup,
+            seed=args.seed,
         )
         for name, vanilla in (("sevae", False), ("vae", True))
         if name in chosen

@@ -24,7 +24,8 @@ from depthkit import __version__
 from depthkit.data.errors import DataError
 from depthkit.store import format as fmt
 from depthkit.store.schema import validate
-from depthkit.store.store import Shard, Store, utc_now
+from depthkit.store.shard import Shard
+from depthkit.store.store import Store, utc_now
 
 __all__ = ["Side", "Split", "load_split", "make_split", "split_names", "split_table", "split_warnings"]
 

@@ -32,7 +32,8 @@ from depthkit.label.errors import LabelError
 from depthkit.label.rewrite import rewrite_labels
 from depthkit.label.weights import PROPOSED_LABEL, is_proposal
 from depthkit.label.width import measure_width_m
-from depthkit.store.store import Shard, Store, open_store
+from depthkit.store.shard import Shard
+from depthkit.store.store import Store, open_store
 
 __all__ = [
     "DEFAULT_MAX_WIDTH_M",

@@ -27,7 +27,8 @@ import numpy as np
 from depthkit.label.candidates import DEFAULT_MAX_WIDTH_M, thin_candidates
 from depthkit.label.errors import LabelError
 from depthkit.label.weights import is_proposal
-from depthkit.store.store import Shard, Store
+from depthkit.store.shard import Shard
+from depthkit.store.store import Store
 
 __all__ = [
     "DEFAULT_BANDS_M",

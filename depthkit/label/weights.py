@@ -31,7 +31,7 @@ from depthkit.label.errors import LabelError
 if TYPE_CHECKING:
     import torch
 
-    from depthkit.store.store import Shard
+    from depthkit.store.shard import Shard
 
 __all__ = [
     "PROPOSED_LABEL",

@@ -33,8 +33,9 @@ from depthkit.progress import make_progress
 from depthkit.store import format as fmt
 from depthkit.store import open_store
 from depthkit.store.ids import file_sha256
+from depthkit.store.shard import Shard
 from depthkit.store.staging import rewrite_shard
-from depthkit.store.store import Shard, Store
+from depthkit.store.store import Store
 
 __all__ = [
     "EPISODE_LATENT_ARRAYS",

@@ -12,8 +12,9 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from depthkit.store.format import FORMAT, FRAMES_PER_SHARD, VERSION
+    from depthkit.store.shard import Shard
     from depthkit.store.staging import publish, stage_copy, staging_dir
-    from depthkit.store.store import Shard, Store, StoreMeta, create_store, open_store, writable_store
+    from depthkit.store.store import Store, StoreMeta, create_store, open_store, writable_store
     from depthkit.store.writer import FRAME_CODEC, ShardWriter, Source, quantize_depth
 
 __all__ = [
@@ -42,7 +43,7 @@ _HOME = {
     "publish": "staging",
     "stage_copy": "staging",
     "staging_dir": "staging",
-    "Shard": "store",
+    "Shard": "shard",
     "Store": "store",
     "StoreMeta": "store",
     "create_store": "store",

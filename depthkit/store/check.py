@@ -26,7 +26,8 @@ from depthkit.errors import CorruptDataError, StoreError
 from depthkit.store import format as fmt
 from depthkit.store.blocks import checksummed, read_encoded_block, read_frames
 from depthkit.store.members import child_names, open_member
-from depthkit.store.store import Shard, Store, open_store, recover_parked
+from depthkit.store.shard import Shard
+from depthkit.store.store import Store, open_store, recover_parked
 
 __all__ = ["CheckReport", "ShardReport", "check_store"]
 

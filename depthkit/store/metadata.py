@@ -93,13 +93,19 @@ def meta_from_attrs(path: str, attrs: Any) -> StoreMeta:
     )
 
 
-def _local_path(path: str) -> Path:
+def is_local(path: str) -> bool:
+    """Whether store `path` is a folder on this machine (a plain path or a ``file://`` URL)."""
+    return "://" not in path or path.startswith("file://")
+
+
+def local_path(path: str) -> Path:
+    """The folder of the local store `path`."""
     return Path(path.removeprefix("file://"))
 
 
 def require_local_root(path: str) -> Path:
     """The folder of the local store `path`; `StoreNotFoundError` unless it holds a ``zarr.json``."""
-    local = _local_path(path)
+    local = local_path(path)
     if not (local / "zarr.json").is_file():
         what = "not a depthkit store (no zarr.json)" if local.exists() else "no such store"
         raise StoreNotFoundError(f"{path}: {what}")

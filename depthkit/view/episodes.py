@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from depthkit.sim.poses import camera_matrix
-from depthkit.store.store import Shard, Store
+from depthkit.store.shard import Shard
+from depthkit.store.store import Store
 from depthkit.vehicle.dynamics import Timing
 from depthkit.view.errors import ViewError
 from depthkit.view.rrd import camera, parse_frames, require_rerun

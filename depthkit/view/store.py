@@ -25,7 +25,8 @@ import numpy as np
 from depthkit import viz
 from depthkit.label.weights import WeightConfig, thin_rows, thin_weights
 from depthkit.store import format as fmt
-from depthkit.store.store import Shard, Store, open_store
+from depthkit.store.shard import Shard
+from depthkit.store.store import Store, open_store
 from depthkit.view.errors import ViewError
 from depthkit.view.rrd import camera, image_format, log_buffer, parse_frames, recording, require_rerun
 

@@ -133,6 +133,53 @@ def test_clean_share_sets_how_many_worlds_are_rendered_each_way() -> None:
     assert render_counts(10, 0.25) == (3, 10) and render_counts(10, 0.75) == (10, 3)
 
 
+def _render_pair(store: Any, world: str) -> None:
+    """A world's clean and noisy renders: two shards of one sequence, as `ingest_sim` makes them."""
+    import numpy as np
+
+    from depthkit.geometry import Intrinsics
+    from depthkit.store import ShardWriter, Source
+
+    for noisy in (False, True):
+        sid = f"{world}-{'noisy' if noisy else 'clean'}"
+        source = Source("sim", f"sim://{sid}", f"{abs(hash(sid)) % 16**8:064x}")
+        extra = {"config": {"sensor_noise": noisy}}
+        with ShardWriter(
+            store, sid, source=source, sequence=world, intrinsics=Intrinsics(50, 50, 24, 18), extra=extra
+        ) as wr:
+            for f in range(3):
+                wr.append(np.full((36, 48), 1.0 + f, np.float32), timestamp_ns=f)
+            wr.commit()
+
+
+def test_a_fork_keeps_the_split_and_can_drop_the_clean_training_renders(tmp_path: Path) -> None:
+    """``table1.py --fork-from``: the same worlds, split and validation frames; with
+    ``--clean-share 0`` the training side keeps its noisy renders only."""
+    from depthkit.data import load_split
+    from depthkit.store import open_store
+
+    table1 = _table1()
+    store = create_store(tmp_path / "src" / "store.zarr", height=36, width=48)
+    for i in range(6):
+        _render_pair(store, f"w{i}")
+    split = make_split(store, name=table1.SPLIT, val=0.34, seed=0)
+    sides = {f"w{i}": split.side_of_sequence(f"w{i}") for i in range(6)}
+    assert set(sides.values()) == {"train", "val"}
+    table1.fork(tmp_path / "src", tmp_path / "both", 0.5)
+    table1.fork(tmp_path / "src", tmp_path / "noisy", 0.0)
+    both, noisy = open_store(tmp_path / "both" / "store.zarr"), open_store(tmp_path / "noisy" / "store.zarr")
+    assert both.shard_ids() == store.shard_ids()
+    want = sorted(f"{w}-{k}" for w, side in sides.items() for k in ("noisy", "clean") if k == "noisy" or side == "val")
+    assert noisy.shard_ids() == want
+    val = [(sid, f.tolist()) for sid, f in load_split(noisy, table1.SPLIT).frames(noisy, "val")]
+    assert val == [(sid, f.tolist()) for sid, f in split.frames(store, "val")]
+    assert open_store(tmp_path / "src" / "store.zarr").shard_ids() == store.shard_ids()  # the source is untouched
+    (tmp_path / "both" / "store.zarr" / "marker").touch()
+    table1.fork(tmp_path / "src", tmp_path / "both", 0.0)  # once made, a fork is left as it is
+    assert (tmp_path / "both" / "store.zarr" / "marker").exists()
+    assert not list(tmp_path.glob("*/store.zarr.partial"))
+
+
 def test_table2_flies_the_table_again_with_a_noisy_flight_camera(tmp_path: Path) -> None:
     """``table2.py --sensor-noise``: the same methods, settings and courses, flown through the
     sim's sensor model into a table of their own beside the clean one."""

@@ -177,8 +177,8 @@ def test_a_new_store_appears_with_its_first_shard(tmp_path: Path, rng) -> None:
 
 
 def test_discard_if_unused_spares_a_store_in_use(tmp_path: Path, rng) -> None:
+    from depthkit.geometry import Intrinsics
     from depthkit.store import ShardWriter, Source
-    from depthkit.store.store import Intrinsics
 
     path = tmp_path / "d.zarr"
     store = create_store(path, height=8, width=8)
