@@ -90,6 +90,15 @@ def sevae(
         bool,
         typer.Option("--proposals", help="Weigh proposals (label auto --propose) as thin on frames without labels"),
     ] = False,
+    w_const: Annotated[
+        float | None, typer.Option(help="Weighting W_const of nu = max(W_const/p_k, nu_min)  [default: 6000]"), POSITIVE
+    ] = None,
+    nu_min: Annotated[float | None, typer.Option(help="Weighting nu_min  [default: 15]"), POSITIVE] = None,
+    p_min: Annotated[
+        int | None,
+        typer.Option(help="Thin instances of at most p_min store pixels weigh 1  [default: 40]"),
+        NON_NEGATIVE,
+    ] = None,
     storage_option: StorageOptionArg = None,
     nproc: NprocArg = 1,
 ) -> None:
@@ -116,6 +125,9 @@ def sevae(
         "weights": weights,
         "lr_schedule": lr_schedule,
         "warmup": warmup,
+        "w_const": w_const,
+        "nu_min": nu_min,
+        "p_min": p_min,
     }
     changes: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if vanilla:

@@ -14,7 +14,7 @@
 # latent distance of a view's two renders). Two runs at a time, one thread each: on a 2-core
 # CPU that beats one after the other.
 #
-# Stages (STAGE=sweep|fixes|labels|suggest|diagnose|all, default all):
+# Stages (STAGE=sweep|fixes|labels|suggest|nu|diagnose|all, default all):
 #   sweep    the learning rate, the same for both VAEs, on worlds of another seed (--world-seed 7)
 #   fixes    the fixed pipeline and the vanilla VAE; then labels per world, weights per batch and
 #            noisy renders only, each on a fork of the mixed folder (table1.py --fork-from)
@@ -22,11 +22,12 @@
 #            beside the upper bound
 #   suggest  COUNT frames labelled as `label suggest` picks them against COUNT picked at random
 #            (SEED=k: a replicate with its own random draw and training seed)
+#   nu       the seVAE with nu_min raised to NU_MIN (default 50): do near rods lose by their weight?
 #   diagnose the breakdown of every checkpoint made so far
 # Fixes 1 (weights from valid pixels) and 2 (the paper's grids at 135x240) have no switch back.
 #
 # Usage: bash experiments/ablation.sh [OUT] (default experiments/out/ablation); BUDGET=100000
-# WORLDS=6 FRAMES=200 LR=5e-4 SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET SEED=0
+# WORLDS=6 FRAMES=200 LR=5e-4 SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET SEED=0 NU_MIN=50
 # override.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -71,6 +72,11 @@ if want fixes; then  # forks of the mixed folder: the same worlds, split and val
   both "${T[@]}" --out "$OUT/mixed-batch" "${F[@]}" --name=-batch-weights --weights batch
   join
   "${T[@]}" --out "$OUT/noisy-only" "${F[@]}" --clean-share 0 --name=-noisy-only
+fi
+if [ "$STAGE" = nu ]; then  # the floor of nu raised for every thin pixel (near rods of > 400 pixels sit on it)
+  "${T[@]}" --out "$OUT/mixed-nu" --models sevae --threads 1 --fork-from "$OUT/mixed" --name="-nu${NU_MIN:-50}" \
+    --nu-min "${NU_MIN:-50}"
+  exit 0
 fi
 if want diagnose || [ "$STAGE" = all ]; then
   ckpts=()

@@ -203,6 +203,7 @@ def main() -> None:
     train_frames = sum(len(f) for _, f in load_split(store, SPLIT).frames(store, "train"))
     epochs = max(1, math.ceil(args.budget / train_frames))
     name = f"sevae-{args.mode}" + (f"-{args.count}" if args.mode != "proposals" else "")
+    name += f"-s{args.train_seed}" if args.train_seed else ""  # replicates keep their own column in diagnose.py
     job = ModelJob(
         name=name,
         vanilla=False,

@@ -40,7 +40,7 @@ Usage: python experiments/table1.py [--out experiments/out/table1] [--presets sp
        [--worlds 17] [--frames 200] [--budget 600000] [--curve 6] [--labeled-share 0.333]
        [--label-unit image|world] [--clean-share 0.5] [--weights image|batch] [--world-seed 1]
        [--lr 5e-4] [--lr-schedule constant|cosine] [--warmup 0]
-       [--models sevae,vae] [--parallel] [--seed 0] [--fork-from DIR] [--compare CKPT ...]
+       [--models sevae,vae] [--parallel] [--seed 0] [--nu-min 15] [--fork-from DIR] [--compare CKPT ...]
 """
 
 from __future__ import annotations
@@ -213,6 +213,7 @@ class ModelJob:
     warmup: int = 0
     proposals: bool = False  # proposals weigh as thin labels on frames without ground truth
     seed: int = 0  # the training's own: initial weights and batch order
+    nu_min: float = 15.0  # the floor of the thin-pixel weight (the paper's 15)
 
 
 def _curve_rows(path: Path) -> list[dict[str, str]]:
@@ -247,6 +248,7 @@ def train_model(job: ModelJob) -> str:
             weights=job.weights,
             proposals=job.proposals,
             seed=job.seed,
+            nu_min=job.nu_min,
             size="135x240",
             vanilla=job.vanilla,
             workers=1 if job.threads < 2 else 2,
@@ -357,6 +359,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch threads per training (default: shared out)")
     ap.add_argument("--compare", nargs="*", default=[], help="more checkpoints to evaluate beside these")
     ap.add_argument("--seed", type=int, default=0, help="the trainings' initial weights and batch order")
+    ap.add_argument("--nu-min", type=float, default=15.0, help="the seVAE's floor of the thin-pixel weight")
     ap.add_argument("--fork-from", default="", help="start from a copy of this table1.py folder's store")
     args = ap.parse_args()
     out = Path(args.out)
@@ -397,6 +400,7 @@ def main() -> None:
             lr_schedule=args.lr_schedule,
             warmup=args.warmup,
             seed=args.seed,
+            nu_min=args.nu_min,
         )
         for name, vanilla in (("sevae", False), ("vae", True))
         if name in chosen

@@ -37,6 +37,7 @@ not bit-for-bit.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
@@ -55,7 +56,7 @@ from depthkit.data.dataset import StoreDataset
 from depthkit.data.errors import DataError
 from depthkit.data.loader import make_loader
 from depthkit.errors import InputError
-from depthkit.label.weights import pool_batch_weights
+from depthkit.label.weights import WeightConfig, pool_batch_weights
 from depthkit.models.checkpoint import load_checkpoint, load_weights, save_checkpoint
 from depthkit.models.input import batch_to_input
 from depthkit.models.precision import autocast, channels_last, resolve_precision, to_layout
@@ -114,6 +115,10 @@ class SeVAEConfig:
     lr_schedule: str = "constant"  # constant | cosine (to 0 at the last epoch), after `warmup` steps
     warmup: int = 0  # optimiser steps of linear warm-up
     proposals: bool = False  # proposals weigh as thin labels on frames without ground truth
+    # the weighting nu = max(w_const / p_k, nu_min) for thin instances of p_k > p_min store pixels
+    w_const: float = 6000.0
+    nu_min: float = 15.0
+    p_min: int = 40
     # how an object-store `store` is reached (endpoint, credentials): given again on --resume,
     # never written to config.json or checkpoints
     storage_options: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -122,6 +127,10 @@ class SeVAEConfig:
         out = asdict(self)
         del out["storage_options"]
         return out
+
+    def weight_config(self) -> WeightConfig:
+        """The thin-pixel weighting (the paper's values by default); checked on construction."""
+        return WeightConfig(self.w_const, self.nu_min, self.p_min)
 
     def model_config(self) -> SeVAEModelConfig:
         """What builds this run's model (the size resolved)."""
@@ -154,6 +163,7 @@ def _resolve(config: SeVAEConfig) -> SeVAEConfig:
     if h > store.meta.height or w > store.meta.width:
         raise InputError(f"--size {h}x{w} is larger than the store's frames ({store.meta.height}x{store.meta.width})")
     resolved = replace(config, size=f"{h}x{w}", store=str(config.store), out=str(config.out))
+    resolved.weight_config()  # one line naming the parameters, rather than the schema's words
     validate(resolved.to_json(), CONFIG_SCHEMA, None, f"{config.out}/config.json")
     return resolved
 
@@ -245,9 +255,9 @@ def _write_metrics(run: Path, metrics: list[dict[str, float]]) -> None:
 # -- the loop ---------------------------------------------------------------------------------
 
 
-def _loss_weights(weight: torch.Tensor, mode: str, area_scale: float) -> torch.Tensor:
+def _loss_weights(weight: torch.Tensor, mode: str, area_scale: float, config: WeightConfig) -> torch.Tensor:
     """nu per image as the loader made it, or pooled over the batch (``--weights batch``)."""
-    return weight if mode == "image" else pool_batch_weights(weight, area_scale=area_scale)
+    return weight if mode == "image" else pool_batch_weights(weight, config, area_scale=area_scale)
 
 
 def _epoch_seed(seed: int, epoch: int, rank: int) -> int:
@@ -262,8 +272,7 @@ def _evaluate(
     beta: float,
     vanilla: bool,
     precision: str = "fp32",
-    weights: str = "image",
-    area_scale: float = 1.0,
+    weigh: Callable[[torch.Tensor], torch.Tensor] = lambda weight: weight,
 ) -> tuple[float, float, float]:
     device = ranks.device
     model.eval()
@@ -274,7 +283,7 @@ def _evaluate(
             with autocast(precision, device):
                 logits, mu, logvar = model(to_layout(x))
             logits, mu, logvar = logits.float(), mu.float(), logvar.float()
-            nu = None if vanilla else _loss_weights(weight, weights, area_scale)
+            nu = None if vanilla else weigh(weight)
             terms = sevae_loss(logits, x, valid, nu, mu, logvar, beta)
             n = x.shape[0]
             sums = [
@@ -317,6 +326,8 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
     size = parse_size(config.size or "")
     meta = open_store(config.store, storage_options=config.storage_options).meta
     area_scale = meta.height * meta.width / (size[0] * size[1])  # store pixels per input pixel (--weights batch)
+    weighting = config.weight_config()
+    weigh = functools.partial(_loss_weights, mode=config.weights, area_scale=area_scale, config=weighting)
     if not is_main:
         say = _silent
 
@@ -346,13 +357,16 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
         "train",
         flip=config.flip and not config.cache,  # the cache draws its flips itself
         include_proposals=config.proposals,
+        weights=weighting,
         storage_options=config.storage_options,
     )
     cache = _fill_cache(train_ds, size, is_main) if config.cache and start_epoch < config.epochs else None
     val_ds: StoreDataset | None = None
     if config.split is not None:  # without a split every frame is a training frame
         try:
-            val_ds = StoreDataset(config.store, config.split, "val", flip=False, storage_options=config.storage_options)
+            val_ds = StoreDataset(
+                config.store, config.split, "val", flip=False, weights=weighting, storage_options=config.storage_options
+            )
         except DataError:
             val_ds = None
     val_loader = (
@@ -365,7 +379,9 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
     show_ds = (
         val_ds
         if val_ds is not None
-        else StoreDataset(config.store, config.split, "train", flip=False, storage_options=config.storage_options)
+        else StoreDataset(
+            config.store, config.split, "train", flip=False, weights=weighting, storage_options=config.storage_options
+        )
     )
     show = [show_ds[i] for i in _montage_frames(show_ds)] if is_main else []
     say(
@@ -406,7 +422,7 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
                 x, valid, weight = batch_to_input(batch, size, device)
                 with autocast(precision, device):
                     logits, mu, logvar = net(to_layout(x))
-                nu = None if config.vanilla else _loss_weights(weight, config.weights, area_scale)
+                nu = None if config.vanilla else weigh(weight)
                 terms = sevae_loss(logits.float(), x, valid, nu, mu.float(), logvar.float(), config.beta)
                 if not ranks.all_finite(terms.total):
                     value = float(terms.total.detach())
@@ -428,9 +444,7 @@ def _train(config: SeVAEConfig, say: Callable[[str], None], ranks: Ranks) -> Tra
             v_total, v_recon, v_kl = (
                 (math.nan, math.nan, math.nan)
                 if val_loader is None or ((epoch + 1) % config.val_every and epoch + 1 < config.epochs)
-                else _evaluate(
-                    net, val_loader, size, ranks, config.beta, config.vanilla, precision, config.weights, area_scale
-                )
+                else _evaluate(net, val_loader, size, ranks, config.beta, config.vanilla, precision, weigh)
             )
             row = {
                 "epoch": float(epoch + 1),

@@ -57,6 +57,10 @@ def test_resume_takes_the_runs_own_options(tiny_store: Path, trained: TrainResul
     assert cfg.resume and cfg.epochs == 5 and cfg.batch == 8 and cfg.workers == 0 and cfg.size == "135x240"
     nothing = CliRunner().invoke(_app(), ["train", "sevae", str(tiny_store), "--out", str(tmp_path / "x"), "--resume"])
     assert nothing.exit_code == 2 and "nothing to resume" in nothing.output
+    changed = CliRunner().invoke(
+        _app(), ["train", "sevae", str(tiny_store), "--out", str(trained.run), "--nu-min", "50", "--resume"]
+    )
+    assert changed.exit_code == 2 and "nu_min" in changed.output  # the weighting is the run's own
 
 
 def test_eval_encode_and_export_commands(tiny_store: Path, trained: TrainResult, tmp_path: Path) -> None:

@@ -145,6 +145,26 @@ def test_batch_weights_and_a_cosine_schedule_are_recorded_and_followed(tiny_stor
     assert not (tmp_path / "bad").exists()
 
 
+def test_the_weighting_parameters_reach_the_loss_and_are_recorded(tiny_store: Path, tmp_path: Path) -> None:
+    """``--w-const / --nu-min / --p-min`` set the nu the loss uses. The tiny store's rods have 60
+    pixels (nu = 6000/60 = 100): with p_min 100 they weigh 1, so the run is the vanilla VAE's
+    step for step; with nu_min 300 every rod pixel weighs 300."""
+    vanilla = train_sevae(tiny_config(tiny_store, tmp_path / "vanilla", vanilla=True))
+    floor = train_sevae(tiny_config(tiny_store, tmp_path / "p100", p_min=100))
+    paper = train_sevae(tiny_config(tiny_store, tmp_path / "paper"))
+    heavy = train_sevae(tiny_config(tiny_store, tmp_path / "nu300", nu_min=300.0))
+    losses = [r.metrics[0]["train_loss"] for r in (vanilla, floor, paper, heavy)]
+    assert losses[0] == pytest.approx(losses[1], rel=1e-6)
+    assert losses[1] < losses[2] < losses[3]
+    saved = json.loads((heavy.run / "config.json").read_text())
+    validate(saved, "sevae-config.schema.json", None, "config.json")
+    assert (saved["w_const"], saved["nu_min"], saved["p_min"]) == (6000.0, 300.0, 40)
+    for bad in ({"nu_min": 0.0}, {"w_const": math.nan}, {"p_min": -1}):
+        with pytest.raises(InputError, match="weight parameters"):
+            train_sevae(tiny_config(tiny_store, tmp_path / "refused", **bad))
+    assert not (tmp_path / "refused").exists()
+
+
 def test_non_finite_or_absurd_rates_are_refused_before_the_run_exists(tiny_store: Path, tmp_path: Path) -> None:
     """lr=inf or NaN (and one beyond float32, which torch's Adam cannot take) is refused
     before the run folder exists, rather than training weights into inf."""
