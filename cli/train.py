@@ -78,7 +78,9 @@ def sevae(
     ] = False,
     weights: Annotated[
         str | None,
-        typer.Option(help="image | batch: thin-pixel weights per image (the paper) or per batch  [default: image]"),
+        typer.Option(
+            help="batch | image: thin-pixel weights pooled per batch or per image (the paper)  [default: batch]"
+        ),
     ] = None,
     lr_schedule: Annotated[
         str | None, typer.Option(help="constant | cosine (to 0 at the last epoch)  [default: constant]")

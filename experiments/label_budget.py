@@ -189,6 +189,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--train-seed", type=int, default=0, help="the seVAE's initial weights and batch order")
+    ap.add_argument("--weights", default="batch", choices=["image", "batch"], help="seVAE nu per batch or per image")
     ap.add_argument("--compare", nargs="*", default=[], help="checkpoints to evaluate beside this one")
     ap.add_argument("--prepare-only", action="store_true", help="make the store's labels, train nothing")
     args = ap.parse_args()
@@ -219,6 +220,7 @@ def main() -> None:
         warmup=args.warmup,
         proposals=args.mode == "proposals" or args.with_proposals,
         seed=args.train_seed,
+        weights=args.weights,
     )
     checkpoint = Path(train_model(job))
     recon = evaluate_recon(

@@ -15,9 +15,12 @@ Run directory::
     last.pt              model + optimizer + metrics after the last completed epoch
 
 Images are not mirrored unless ``flip=True`` (the paper trains on them as recorded).
-``weights="image"`` weighs thin pixels as the loader computed them, per image (the paper's
-text); ``"batch"`` pools their count over each (per-process) batch as the authors' code does
-(`depthkit.label.weights.pool_batch_weights`). The rate follows ``lr_schedule`` after
+``weights="batch"`` (the default) pools the thin pixels' count over each (per-process) batch
+as the authors' code does (`depthkit.label.weights.pool_batch_weights`): in practice every
+thin pixel weighs ν_min. ``"image"`` weighs them as the loader computed them, per image and
+instance (the paper's text), which gives small far rods up to 10x a near rod's weight; on
+the Table I set it cost whole-image error and near-rod error for no thin-pixel gain
+(experiments/README.md, "Weights per image or per batch"). The rate follows ``lr_schedule`` after
 ``warmup`` steps, step by step (`depthkit.train.schedule`); metrics keep each epoch's last.
 ``precision`` ``bf16`` runs the forward pass under bf16 autocast (``auto``: where the
 hardware multiplies bf16 natively); the loss, the parameters, Adam's state and the
@@ -87,6 +90,9 @@ METRIC_FIELDS = [
     "seconds",
     "lr",
 ]
+# What a config.json written before a field's default changed holds without it: those runs
+# trained with the old default, and resume with it.
+WRITTEN_BEFORE: dict[str, Any] = {"weights": "image"}
 # Fields a resumed run may change; every other field must match the run's config.json.
 RESUMABLE = frozenset({"epochs", "workers", "lr", "resume", "precision", "val_every", "cache"})
 
@@ -111,7 +117,7 @@ class SeVAEConfig:
     precision: str = "auto"  # auto | fp32 | bf16 (autocast; loss, optimiser and checkpoints fp32)
     val_every: int = 1  # validate after every N-th epoch and the last (validation costs a share of an epoch)
     cache: bool = False  # hold the training frames in memory at the input size (train/cache.py)
-    weights: str = "image"  # image: nu per image (the paper's text) | batch: pooled over the batch (its code)
+    weights: str = "batch"  # batch: pooled over the batch (the authors' code) | image: per image (the paper's text)
     lr_schedule: str = "constant"  # constant | cosine (to 0 at the last epoch), after `warmup` steps
     warmup: int = 0  # optimiser steps of linear warm-up
     proposals: bool = False  # proposals weigh as thin labels on frames without ground truth
@@ -141,7 +147,7 @@ class SeVAEConfig:
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> SeVAEConfig:
         names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in obj.items() if k in names})
+        return cls(**(WRITTEN_BEFORE | {k: v for k, v in obj.items() if k in names}))
 
 
 @dataclass(frozen=True)

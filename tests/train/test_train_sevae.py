@@ -16,7 +16,7 @@ from depthkit.errors import DepthkitError, InputError
 from depthkit.models.checkpoint import load_checkpoint
 from depthkit.models.load import load_model
 from depthkit.store.schema import validate
-from depthkit.train import TrainingError, TrainResult, train_sevae
+from depthkit.train import SeVAEConfig, TrainingError, TrainResult, train_sevae
 from depthkit.train.distributed import Ranks
 from tests.train.conftest import tiny_config
 
@@ -143,6 +143,16 @@ def test_batch_weights_and_a_cosine_schedule_are_recorded_and_followed(tiny_stor
     with pytest.raises(DepthkitError, match="lr_schedule"):
         train_sevae(tiny_config(tiny_store, tmp_path / "bad", lr_schedule="step"))
     assert not (tmp_path / "bad").exists()
+
+
+def test_weights_default_to_batch_and_older_runs_resume_per_image() -> None:
+    """The default is ``batch`` (measured better on the Table I set); a config.json written
+    before that default, without the field, trained per image and resumes so."""
+    fresh = SeVAEConfig(store="s.zarr", out="run")
+    assert fresh.weights == "batch"
+    older = {k: v for k, v in fresh.to_json().items() if k != "weights"}
+    assert SeVAEConfig.from_json(older).weights == "image"
+    assert SeVAEConfig.from_json(fresh.to_json()).weights == "batch"
 
 
 def test_the_weighting_parameters_reach_the_loss_and_are_recorded(tiny_store: Path, tmp_path: Path) -> None:
