@@ -16,7 +16,7 @@
 #
 # Stages (STAGE=sweep|fixes|labels|suggest|nu|diagnose|all, default all):
 #   sweep    the learning rate, the same for both VAEs, on worlds of another seed (--world-seed 7)
-#   fixes    the fixed pipeline and the vanilla VAE; then labels per world, weights per batch and
+#   fixes    the fixed pipeline and the vanilla VAE; then labels per world, weights per image and
 #            noisy renders only, each on a fork of the mixed folder (table1.py --fork-from)
 #   labels   a third hand-labelled plus proposals on the rest (label_budget.py --mode proposals)
 #            beside the upper bound
@@ -69,7 +69,7 @@ fi
 if want fixes; then  # forks of the mixed folder: the same worlds, split and validation frames, trained at once
   F=(--models sevae --threads 1 --fork-from "$OUT/mixed")
   both "${T[@]}" --out "$OUT/mixed-world" "${F[@]}" --name=-world-labels --label-unit world
-  both "${T[@]}" --out "$OUT/mixed-batch" "${F[@]}" --name=-batch-weights --weights batch
+  both "${T[@]}" --out "$OUT/mixed-image" "${F[@]}" --name=-image-weights --weights image
   join
   "${T[@]}" --out "$OUT/noisy-only" "${F[@]}" --clean-share 0 --name=-noisy-only
 fi
