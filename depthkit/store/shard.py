@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, Protocol, cast
 
 import numpy as np
 import zarr
@@ -17,13 +17,18 @@ from depthkit.store import format as fmt
 from depthkit.store.blocks import EncodedBlock, read_encoded_block, read_frames
 from depthkit.store.digests import place, verify_blocks
 from depthkit.store.members import child_names, native_dtype, open_member, shape_problem
-from depthkit.store.metadata import ShardAttrs, folder_bytes, is_local, local_path
+from depthkit.store.metadata import ShardAttrs, StoreMeta, folder_bytes, is_local, local_path
 from depthkit.store.schema import validate
 
-if TYPE_CHECKING:
-    from depthkit.store.store import Store
+__all__ = ["Shard", "StoreView", "depthkit_attrs"]
 
-__all__ = ["Shard", "depthkit_attrs"]
+
+class StoreView(Protocol):
+    """What a shard needs of its store (a `depthkit.store.Store`): where it is and its frame format."""
+
+    path: str
+    meta: StoreMeta
+    group: zarr.Group
 
 
 def depthkit_attrs(group: zarr.Group) -> dict[str, Any]:
@@ -34,7 +39,7 @@ def depthkit_attrs(group: zarr.Group) -> dict[str, Any]:
 class Shard(ShardAttrs):
     """One committed shard: attributes at hand, arrays opened on first use."""
 
-    def __init__(self, store: Store, shard_id: str, group: zarr.Group, root: str = fmt.SHARDS) -> None:
+    def __init__(self, store: StoreView, shard_id: str, group: zarr.Group, root: str = fmt.SHARDS) -> None:
         self.store = store
         self.id = shard_id
         self.root = root
