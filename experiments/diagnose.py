@@ -215,10 +215,13 @@ def save_bars(path: Path, columns: dict[str, dict[str, float]]) -> Path:
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / max(len(columns), 1)
     x = np.arange(len(PICTURED))
+    from matplotlib import colormaps
+
+    colours = colormaps["tab10" if len(columns) <= 10 else "tab20"].colors  # type: ignore[attr-defined]
     for i, (name, figures) in enumerate(columns.items()):
-        ax.bar(
-            x + (i - (len(columns) - 1) / 2) * width, [figures.get(k, np.nan) for k, _ in PICTURED], width, label=name
-        )
+        offset = (i - (len(columns) - 1) / 2) * width
+        values = [figures.get(k, np.nan) for k, _ in PICTURED]
+        ax.bar(x + offset, values, width, label=name, color=colours[i % len(colours)])
     ax.set_xticks(x, [label for _, label in PICTURED])
     ax.set_ylabel("thin-pixel MSE (depth in [0, 1])")
     ax.set_xlabel("validation thin pixels: all, by distance; noisy renders against their clean twin")
