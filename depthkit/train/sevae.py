@@ -20,7 +20,7 @@ as the authors' code does (`depthkit.label.weights.pool_batch_weights`): in prac
 thin pixel weighs ν_min. ``"image"`` weighs them as the loader computed them, per image and
 instance (the paper's text), which gives small far rods up to 10x a near rod's weight; on
 the Table I set it cost whole-image error and near-rod error for no thin-pixel gain
-(experiments/README.md, "Weights per image or per batch"). The rate follows ``lr_schedule`` after
+(experiments/README.md, "The rest of the ablation, and a second training seed"). The rate follows ``lr_schedule`` after
 ``warmup`` steps, step by step (`depthkit.train.schedule`); metrics keep each epoch's last.
 ``precision`` ``bf16`` runs the forward pass under bf16 autocast (``auto``: where the
 hardware multiplies bf16 natively); the loss, the parameters, Adam's state and the
