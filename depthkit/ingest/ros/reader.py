@@ -14,9 +14,10 @@ message names ``--recover``, which reads it record by record (`depthkit.ingest.r
 A file that is no recording at all (empty, or another format under a recording's suffix) is
 said to be so, with what it starts with.
 
-An indexed ROS1 bag is read chunk by chunk: a chunk that does not decompress or whose
-records do not parse is a damaged stretch of the recording. Its messages are left out and
-the chunk is noted in `Recording.damaged` (its time span and what it held); the rest is read.
+An indexed ROS1 bag, and a chunked MCAP file of either profile (`depthkit.ingest.ros.mcap_chunks`),
+are read chunk by chunk: a chunk that does not decompress or whose records do not parse is a
+damaged stretch of the recording. Its messages are left out and the chunk is noted in
+`Recording.damaged` (its time span and what it held); the rest is read.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from rosbags.rosbag1.reader import decompressors as ros1_decompressors
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from depthkit.ingest.errors import IngestError
+from depthkit.ingest.ros.mcap_chunks import McapChunks, open_chunks
 from depthkit.ingest.ros.stream import (
     HEAD_BYTES,
     CorruptRecordingError,
@@ -208,6 +210,8 @@ class _RosbagsRecording(Recording):
         self.recovered = ros2_storage and not ((path if path.is_dir() else path.parent) / "metadata.yaml").exists()
         self._readers: list[AnyReader] = []
         self._chunks: dict[int, _Ros1Chunks] = {}
+        self._mcap: dict[int, list[McapChunks]] = {}  # reader -> its chunked .mcap storage files
+        self._files: list[BinaryIO] = []
         self._damaged: list[DamagedChunk] = []
         self.damaged = self._damaged
         try:
@@ -215,6 +219,7 @@ class _RosbagsRecording(Recording):
                 reader = AnyReader([part], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
                 reader.open()
                 self._readers.append(reader)
+                self._mcap[id(reader)] = self._mcap_chunks(reader)
         except Exception as exc:  # rosbags, sqlite3, lz4, zstd and struct all raise their own types
             self.close()
             raise self._corrupt(exc) from None
@@ -225,6 +230,24 @@ class _RosbagsRecording(Recording):
                 old = counts.get(c.topic)
                 counts[c.topic] = TopicInfo(c.topic, c.msgtype, c.msgcount + (old.count if old else 0))
         self.topics = counts
+
+    def _mcap_chunks(self, reader: AnyReader) -> list[McapChunks]:
+        """Chunk-by-chunk readers of a ROS2 bag's .mcap storage files; none where one is unchunked."""
+        bag = reader.readers[0] if len(reader.readers) == 1 else None
+        storage = getattr(bag, "storage", None)  # a folder's reader holds its files' readers
+        storages = getattr(storage, "storages", None) or ([storage] if storage is not None else [])
+        paths = [Path(s.path) for s in storages if Path(str(getattr(s, "path", ""))).suffix == ".mcap"]
+        if not paths or len(paths) != len(storages):
+            return []
+        chunked = []
+        for path in paths:
+            f = open(path, "rb")  # noqa: SIM115 (closed in close())
+            self._files.append(f)
+            chunks = open_chunks(path, f, self._damaged)
+            if chunks is None:
+                return []
+            chunked.append(chunks)
+        return chunked
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
         return self._read(topics, None)
@@ -246,6 +269,9 @@ class _RosbagsRecording(Recording):
                         self._chunks[id(bag)] = _Ros1Chunks(bag, self._damaged)
                     yield from self._chunks[id(bag)].read(conns, size)
                     continue
+                if mcaps := self._mcap[id(reader)]:
+                    yield from heapq.merge(*(m.read(wanted, size) for m in mcaps), key=lambda m: m[1])
+                    continue
                 for conn, t, raw in reader.messages(connections=conns):
                     yield conn.topic, t, raw if size is None else raw[:size]
         except IngestError:
@@ -264,6 +290,9 @@ class _RosbagsRecording(Recording):
             with contextlib.suppress(Exception):  # closing a half-opened reader must not hide the first error
                 reader.close()
         self._readers = []
+        for f in self._files:
+            f.close()
+        self._files = []
 
 
 class _McapRos1Recording(Recording):
@@ -290,15 +319,25 @@ class _McapRos1Recording(Recording):
                 ch.topic: TopicInfo(ch.topic, types.get(ch.schema_id, ""), int(counts.get(cid, 0)))
                 for cid, ch in summary.channels.items()
             }
+            self.damaged: list[DamagedChunk] = []
+            self._chunks = McapChunks(self._file, summary, self.damaged) if summary.chunk_indexes else None
         except Exception as exc:  # mcap raises its own record errors, struct and zstd errors
             self._file.close()
             raise self._corrupt(exc) from None
         self._store = store
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        return self.heads(topics, None)
+
+    def heads(
+        self, topics: Collection[str], size: int | None = HEAD_BYTES
+    ) -> Iterator[tuple[str, int, bytes | memoryview]]:
+        if self._chunks is not None:
+            yield from self._chunks.read(topics, size)
+            return
         try:
             for _, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
-                yield channel.topic, message.log_time, message.data
+                yield channel.topic, message.log_time, message.data if size is None else message.data[:size]
         except Exception as exc:  # as above
             raise self._corrupt(exc) from None
 

@@ -52,8 +52,10 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MCAP_RECORD = struct.Struct("<BQ")  # opcode, content length
 _MCAP_CHUNK = struct.Struct("<QQQII")  # start time, end time, uncompressed size, CRC, compression length
 _MCAP_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_MC_FOOTER, _MC_SCHEMA, _MC_CHANNEL, _MC_MESSAGE, _MC_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+_MC_FOOTER, _MC_SCHEMA, _MC_CHANNEL, _MC_MESSAGE, _MC_CHUNK, _MC_INDEX = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
 _MC_KEPT = (_MC_SCHEMA, _MC_CHANNEL, _MC_MESSAGE)
+_MCAP_INDEX = struct.Struct("<HI")  # a message index record: channel id, byte length of its entries
+_MCAP_INDEX_ENTRY = struct.Struct("<QQ")  # log time, offset into the chunk
 
 
 def _fields(header: bytes) -> dict[str, bytes] | None:
@@ -129,8 +131,8 @@ def _mcap_decompress(compression: str, data: bytes, size: int) -> bytes:
 
 
 def _mcap_top(f: BinaryIO, size: int) -> Iterator[tuple[int, bytes, bool]]:
-    """(opcode, content, complete) of the schema, channel, message and chunk records up to the
-    footer or the cut; the last one is a cut chunk where the cut falls in a chunk."""
+    """(opcode, content, complete) of the schema, channel, message, chunk and message index
+    records up to the footer or the cut; the last one is a cut chunk where the cut falls in a chunk."""
     if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
         return
     pos = len(_MCAP_MAGIC)
@@ -145,16 +147,17 @@ def _mcap_top(f: BinaryIO, size: int) -> Iterator[tuple[int, bytes, bool]]:
             if op == _MC_CHUNK:
                 yield op, f.read(min(left, _MAX_CHUNK)), False
             return
-        if op in (*_MC_KEPT, _MC_CHUNK):
+        if op in (*_MC_KEPT, _MC_CHUNK, _MC_INDEX):
             if length > _MAX_CHUNK:
                 return
             yield op, f.read(length), True
         pos = start + length
 
 
-def _mcap_chunk(content: bytes, whole: bool) -> Iterator[tuple[int, memoryview]]:
+def mcap_chunk_records(content: bytes, whole: bool) -> Iterator[tuple[int, memoryview]]:
     """(opcode, content) of the complete schema, channel and message records of a chunk record,
-    or of the present head of a cut one. ValueError where a complete chunk does not check out."""
+    or of the present head of a cut one. ValueError, saying what, where a complete chunk does not
+    check out (the indexed reader, `depthkit.ingest.ros.mcap_chunks`, reads through here too)."""
     if len(content) < _MCAP_CHUNK.size:
         raise ValueError("cut in the chunk header")
     _, _, size, crc, clen = _MCAP_CHUNK.unpack_from(content)
@@ -165,8 +168,12 @@ def _mcap_chunk(content: bytes, whole: bool) -> Iterator[tuple[int, memoryview]]
     (rlen,) = struct.unpack_from("<Q", content, at)
     present = content[at + 8 : at + 8 + min(rlen, len(content) - at - 8)]
     buf = _mcap_decompress(compression, present, size)
-    if whole and (len(present) != rlen or len(buf) != size or (crc and zlib.crc32(buf) != crc)):
-        raise ValueError("damaged chunk")
+    if whole and len(present) != rlen:
+        raise ValueError("its records run past the chunk's end")
+    if whole and len(buf) != size:
+        raise ValueError(f"does not decompress ({len(buf)} of {size} bytes)")
+    if whole and crc and zlib.crc32(buf) != crc:
+        raise ValueError("fails its CRC check")
     view, pos, n = memoryview(buf), 0, len(buf)
     while pos + _MCAP_RECORD.size <= n:
         op, length = _MCAP_RECORD.unpack_from(buf, pos)
@@ -177,7 +184,7 @@ def _mcap_chunk(content: bytes, whole: bool) -> Iterator[tuple[int, memoryview]]
             yield op, view[start : start + length]
         pos = start + length
     if whole and pos != n:
-        raise ValueError("damaged chunk")
+        raise ValueError("records do not parse")
 
 
 @dataclass(frozen=True)
@@ -367,8 +374,11 @@ class McapRecovered(_Base):
         self._schemas: dict[tuple[int, int], tuple[str, str, bytes]] = {}  # (part, id) -> name, encoding, data
         self._channels: dict[tuple[int, int], tuple[str, str]] = {}  # (part, id) -> topic, msgtype
         counts: dict[tuple[int, int], int] = {}
-        for k, _, channel_id, _, _ in self._walk(set()):
+        first_ns = 2**64
+        for k, _, channel_id, log_ns, _ in self._walk(set()):
             counts[(k, channel_id)] = counts.get((k, channel_id), 0) + 1
+            first_ns = min(first_ns, log_ns)
+        self.damaged = self._damaged(min([first_ns, *(start for start, *_ in self._bad)]))
         self.serialization: Serialization = "ros1" if set(self._encodings) == {"ros1"} else "cdr"
         self._store = get_typestore(Stores.ROS1_NOETIC if self.serialization == "ros1" else Stores.ROS2_HUMBLE)
         for name, encoding, data in self._schemas.values():
@@ -382,23 +392,56 @@ class McapRecovered(_Base):
             self.topics[topic] = TopicInfo(topic, msgtype, counts.get(key, 0) + (old.count if old else 0))
 
     def _walk(self, wanted: set[str]) -> Iterator[tuple[int, str, int, int, bytes | memoryview]]:
-        """(part, topic, channel id, log time, data) of messages on `wanted` (all: empty set) topics."""
+        """(part, topic, channel id, log time, data) of messages on `wanted` (all: empty set) topics.
+        A complete chunk that does not check out is left out, with the log times the message
+        index records after it list (`_bad`), and the walk goes on; a damaged record ends the part."""
         self._encodings: list[str] = []
+        self._bad: list[tuple[int, int, str, dict[str, list[int]]]] = []  # start, end, why, topic -> times
+        self._after_bad = False  # the message index records just read follow a damaged chunk
         for k, part in enumerate(self._parts):
             with open(part, "rb") as f:
                 try:
                     for op, content, whole in _mcap_top(f, part.stat().st_size):
+                        if op == _MC_INDEX:
+                            self._lost(k, content)
+                            continue
+                        self._after_bad = False
                         if op != _MC_CHUNK:
                             found = self._record(k, op, memoryview(content), wanted)
                             if found is not None:
                                 yield found
                             continue
-                        for inner, body in _mcap_chunk(content, whole):
+                        try:
+                            records = list(mcap_chunk_records(content, whole))
+                        except ValueError as exc:
+                            if not whole:
+                                raise
+                            start, end = struct.unpack_from("<QQ", content)
+                            self._bad.append((start, end, str(exc), {}))
+                            self._after_bad = True
+                            continue
+                        for inner, body in records:
                             found = self._record(k, inner, body, wanted)
                             if found is not None:
                                 yield found
-                except Exception:  # a damaged record or chunk: the part ends there
+                except Exception:  # a damaged record, or the header of a cut chunk: the part ends there
                     continue
+
+    def _lost(self, k: int, content: bytes) -> None:
+        """A message index record right after a damaged chunk: the log times of what it held."""
+        if not self._after_bad or len(content) < _MCAP_INDEX.size:
+            return
+        channel_id, length = _MCAP_INDEX.unpack_from(content)
+        entries = content[_MCAP_INDEX.size : _MCAP_INDEX.size + length]
+        times = [t for t, _ in _MCAP_INDEX_ENTRY.iter_unpack(entries[: len(entries) - len(entries) % 16])]
+        topic = self._channels.get((k, channel_id), (f"channel {channel_id}", ""))[0]
+        self._bad[-1][3].setdefault(topic, []).extend(times)
+
+    def _damaged(self, first_ns: int) -> list[DamagedChunk]:
+        return [
+            DamagedChunk(start, end, {t: len(ts) for t, ts in lost.items()}, lost, why, first_ns)
+            for start, end, why, lost in self._bad
+        ]
 
     def _record(
         self, k: int, op: int, body: memoryview, wanted: set[str]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -76,3 +77,20 @@ def damage_chunk(bag: Path, holding: str, which: int, at: int) -> None:
     start = chunk.datapos + (at if at >= 0 else chunk.datasize + at)
     data[start : start + 20] = bytes(b ^ 0xFF for b in data[start : start + 20])
     bag.write_bytes(bytes(data))
+
+
+def damage_mcap_chunk(recording: Path, which: int, at: int = 0) -> Any:
+    """Flip 20 bytes at `at` into the records of the `which`-th chunk (in file order) of an MCAP
+    file, or of a ROS2 folder's one .mcap; the chunk's index entry."""
+    from mcap.reader import make_reader
+
+    path = recording if recording.is_file() else next(recording.glob("*.mcap"))
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    chunk = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[which]
+    data = bytearray(path.read_bytes())
+    start = chunk.chunk_start_offset + chunk.chunk_length - chunk.compressed_size + at
+    data[start : start + 20] = bytes(b ^ 0xFF for b in data[start : start + 20])
+    path.write_bytes(bytes(data))
+    return chunk
