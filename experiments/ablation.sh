@@ -15,7 +15,8 @@
 # CPU that beats one after the other.
 #
 # Stages (STAGE=sweep|fixes|labels|suggest|nu|diagnose|all, default all):
-#   sweep    the learning rate, the same for both VAEs, on worlds of another seed (--world-seed 7)
+#   sweep    the learning rate (LRS, default 1e-4 2e-4 5e-4 1e-3), the same for both VAEs, on worlds
+#            and a training seed not reported elsewhere (7)
 #   fixes    the fixed pipeline and the vanilla VAE; then labels per world, weights per image and
 #            noisy renders only, each on a fork of the mixed folder (table1.py --fork-from)
 #   labels   a third hand-labelled plus proposals on the rest (label_budget.py --mode proposals)
@@ -27,7 +28,8 @@
 # Fixes 1 (weights from valid pixels) and 2 (the paper's grids at 135x240) have no switch back.
 #
 # Usage: bash experiments/ablation.sh [OUT] (default experiments/out/ablation); BUDGET=100000
-# WORLDS=6 FRAMES=200 LR=5e-4 SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET SEED=0 NU_MIN=50
+# WORLDS=6 FRAMES=200 LR=5e-4 LRS=... SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET SEED=0
+# NU_MIN=50
 # override.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,9 +44,9 @@ want() { [ "$STAGE" = all ] || [ "$STAGE" = "$1" ]; }
 both() { "$@" & }  # one of two runs at once; `wait` joins them and fails if either failed
 join() { local ok=0; for p in $(jobs -p); do wait "$p" || ok=1; done; return $ok; }
 
-if [ "$STAGE" = sweep ]; then
-  for lr in 2e-4 5e-4 1e-3; do
-    "${T[@]}" --out "$OUT/sweep" --world-seed 7 --models sevae,vae --parallel --name="-lr$lr" --lr "$lr"
+if [ "$STAGE" = sweep ]; then  # worlds and training seed 7: neither is reported elsewhere
+  for lr in ${LRS:-1e-4 2e-4 5e-4 1e-3}; do
+    "${T[@]}" --out "$OUT/sweep" --world-seed 7 --seed 7 --models sevae,vae --parallel --name="-lr$lr" --lr "$lr"
   done
   exit 0
 fi
