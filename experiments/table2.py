@@ -29,7 +29,11 @@ it stopped. A long job (hours on a 2-core CPU): run it in the background.
 Usage: python experiments/table2.py --vae experiments/out/table1/sevae/last.pt [--out experiments/out/table2]
        [--episodes 540] [--epochs 5] [--runs 20] [--speed 1.0] [--settings 0.5:0,0.15:1,0.15:2,0.3:2]
        [--tune-runs 3] [--tune-methods seVAE-CPN,end-to-end] [--workers 2] [--sensor-noise]
-       [--lr 5e-4] [--lr-schedule constant|cosine] [--warmup 0]
+       [--lr 5e-4] [--lr-schedule constant|cosine] [--warmup 0] [--collect-seed 0] [--name SUFFIX]
+       [--train-only]
+
+`--train-only` with `--name` and `--collect-seed` is the learning-rate sweep of the three
+networks on episodes the table does not use (`experiments/cpn_sweep.sh`).
 """
 
 from __future__ import annotations
@@ -81,11 +85,17 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=5e-4, help="Adam learning rate of every network")
     ap.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
     ap.add_argument("--warmup", type=int, default=0, help="optimiser steps of linear learning-rate warm-up")
+    ap.add_argument("--collect-seed", type=int, default=0, help="seed of the first preset's collection worlds")
+    ap.add_argument("--name", default="", help="suffix of the three run folders (cpn-hold<name>, ...)")
+    ap.add_argument("--train-only", action="store_true", help="stop after training: validation metrics only")
     args = ap.parse_args()
     out = Path(args.out)
     t0 = time.perf_counter()
     episodes = collect(args, out)
     models = train_models(args, episodes, out)
+    if args.train_only:
+        print(f"total {time.perf_counter() - t0:.0f} s; trained only (--train-only); files in {out}")
+        return
     tuned = [m.strip() for m in args.tune_methods.split(",") if m.strip()]
     settings = {m.name: choose_setting(args, m, out) for m in models if m.name in tuned}
     for m in models:  # the others fly the setting of the first method tuned
@@ -113,7 +123,7 @@ def collect(args: argparse.Namespace, out: Path) -> str:
             episodes=share,
             episodes_per_world=20,
             timeout_s=30.0,
-            seed=i,
+            seed=args.collect_seed + i,
             heading_deg=args.heading,
             alternatives=args.alternatives,
             policy=policy_cfg.describe(),
@@ -148,9 +158,9 @@ def train_models(args: argparse.Namespace, store: str, out: Path) -> list[Method
         "epochs": args.epochs,
     }
     runs = {
-        "seVAE-CPN": (out / f"cpn-{args.pad}", {"vae": args.vae}),
-        "end-to-end": (out / f"e2e-{args.pad}", {"vae": None, "end_to_end": True, "size": "135x240"}),
-        "blind CPN": (out / f"blind-{args.pad}", {"vae": None, "blind": True}),
+        "seVAE-CPN": (out / f"cpn-{args.pad}{args.name}", {"vae": args.vae}),
+        "end-to-end": (out / f"e2e-{args.pad}{args.name}", {"vae": None, "end_to_end": True, "size": "135x240"}),
+        "blind CPN": (out / f"blind-{args.pad}{args.name}", {"vae": None, "blind": True}),
     }
     for name, (run, options) in runs.items():
         t = time.perf_counter()
@@ -221,7 +231,7 @@ def choose_setting(args: argparse.Namespace, method: Method, out: Path) -> tuple
     """The candidate with most successes on the tuning courses (the first listed on a tie)."""
     scores = []
     for threshold, margin in parse_settings(args.settings):
-        folder = out / "tune" / method.name.replace(" ", "_") / f"t{threshold}-m{margin}"
+        folder = out / "tune" / (method.name.replace(" ", "_") + args.name) / f"t{threshold}-m{margin}"
         rows = flown(args, method, (threshold, margin), args.tune_runs, args.tune_seed, folder)
         wins = sum(bool(r["success"]) for r in rows)
         scores.append(((threshold, margin), wins, len(rows)))
@@ -243,7 +253,7 @@ def fly(
     rows: list[dict[str, Any]] = []
     nav = "nav-sensor-noise" if sensor_noise else "nav"
     for method in methods:
-        folder = out / nav / method.name.replace(" ", "_")
+        folder = out / nav / (method.name.replace(" ", "_") + args.name)
         rows += flown(args, method, settings[method.name], args.runs, args.seed, folder, sensor_noise)
     names = [m.name for m in methods]
     if sensor_noise:

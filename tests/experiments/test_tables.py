@@ -15,7 +15,8 @@ from typing import Any
 import pytest
 
 from depthkit.data import make_split
-from depthkit.store import create_store
+from depthkit.store import create_store, open_store
+from depthkit.store.format import EPISODES
 from depthkit.train import SeVAEConfig, train_sevae
 from tests.data.conftest import add_sequence
 
@@ -82,6 +83,25 @@ def test_table2_flies_three_methods_with_intervals_and_resumes(tmp_path: Path, s
     assert "collected and built" in again.stdout and again.stdout.count("trained in") == 3
     assert (blind / "best.pt").is_file()  # trained again from the start
     assert (out / "table.md").read_text().count("chosen on seed") == 1
+
+
+def test_table2_train_only_trains_the_three_networks_under_their_name(tmp_path: Path, sevae: Path) -> None:
+    """The learning-rate sweep's step (``cpn_sweep.sh``): other collection worlds, run folders
+    named for the lr, validation metrics printed, nothing flown."""
+    out = tmp_path / "sweep"
+    args = ["--vae", str(sevae), "--out", str(out), "--episodes", "2", "--presets", "dense", "--alternatives", "1"]
+    args += ["--epochs", "1", "--workers", "1", "--collect-seed", "10", "--name=-lr1e-4", "--lr", "1e-4"]
+    args += ["--train-only"]
+    done = _run("table2.py", *args)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    for run in ("cpn-hold-lr1e-4", "e2e-hold-lr1e-4", "blind-hold-lr1e-4"):
+        assert (out / run / "best.pt").is_file()
+        assert '"lr": 0.0001' in (out / run / "config.json").read_text()
+    assert done.stdout.count("validation BCE") == 3 and "trained only" in done.stdout
+    assert not (out / "nav").exists() and not (out / "tune").exists() and not (out / "table.md").exists()
+    store = open_store(out / "episodes.zarr")
+    worlds = store.shard_ids(EPISODES)
+    assert worlds and {store.shard(w, EPISODES).extra["config"]["collect"]["seed"] for w in worlds} == {10}
 
 
 def _table1() -> Any:
