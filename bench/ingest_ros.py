@@ -17,7 +17,11 @@ the depth frame (`--align-color`); (a) reads and deserializes depth and colour, 
 depth and colour at store size; (c), for reference, hashes the recording (sha256, the
 source identity, computed beside decoding and writing).
 
-Usage: python bench/ingest_ros.py [--frames 600] [--unique 60] [--memory [--sizes 500,5000]]
+`--storage mcap` writes the same frames as a ROS2 bag with MCAP storage (realsense-ros 4.x)
+instead: (a) is then rosbags reading the MCAP, and the ingest reads it chunk by chunk
+(`depthkit.ingest.ros.mcap_chunks`, which leaves a damaged chunk out instead of stopping).
+
+Usage: python bench/ingest_ros.py [--frames 600] [--unique 60] [--storage ros1|mcap] [--memory [--sizes 500,5000]]
        python bench/ingest_ros.py --aligned 120 [--unique 10]
        (--rounds N: interleaved timing rounds, medians printed; default 3)
 """
@@ -114,11 +118,12 @@ def memory(sizes: list[int], unique: int) -> None:
 
 
 def _read_all(bag: Path, topics: tuple[str, ...], expect: int) -> float:
-    """Seconds for rosbags to read and deserialize every message of `topics`."""
+    """Seconds for rosbags to read and deserialize every message of `topics` (names, or their
+    ends: ``depth/image_rect_raw`` matches any camera namespace)."""
     t = time.perf_counter()
     count = 0
     with AnyReader([bag]) as reader:
-        conns = [c for c in reader.connections if c.topic in topics]
+        conns = [c for c in reader.connections if any(c.topic.endswith(name) for name in topics)]
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             count += int(msg.height > 0)  # type: ignore[attr-defined]
@@ -184,7 +189,7 @@ def aligned(n: int, unique: int, rounds: int) -> None:
         small = [np.ascontiguousarray(cv2.resize(c, (hw[1], hw[0]), interpolation=cv2.INTER_NEAREST)) for c in colour_u]
         times: dict[str, list[float]] = {"read": [], "write": [], "hash": [], "ingest": []}
         for r in range(rounds):  # interleaved, so that a slow spell of the machine touches every stage
-            times["read"].append(_read_all(bag, ("/camera/depth/image_rect_raw", "/camera/color/image_raw"), 2 * n))
+            times["read"].append(_read_all(bag, ("depth/image_rect_raw", "color/image_raw"), 2 * n))
             times["write"].append(_write_all(tmp / f"write{r}.zarr", fitted, small, n))
             t = time.perf_counter()
             file_sha256(bag)
@@ -216,6 +221,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--unique", type=int, default=60, help="distinct synthetic frames, cycled")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds; medians are printed")
+    ap.add_argument("--storage", default="ros1", choices=["ros1", "mcap"], help="ROS1 bag or ROS2 bag with MCAP")
     ap.add_argument("--memory", action="store_true", help="peak RSS for two recording lengths instead")
     ap.add_argument("--sizes", default="500,5000", help="recording lengths for --memory")
     ap.add_argument("--rss-child", type=Path, help=argparse.SUPPRESS)
@@ -237,16 +243,18 @@ def main() -> None:
         unique = [np.round(f.depth_m * 1000).astype(np.uint16) for f in scenes]
         depth = [unique[i % len(unique)] for i in range(n)]
         t = time.perf_counter()
-        bag = write_recording(tmp / "bench.bag", depth, intrinsics=(fx, fx, (w - 1) / 2, (h - 1) / 2))
-        size_mb = bag.stat().st_size / 1e6
-        print(f"{n} frames {w}x{h} 16UC1, ROS1 bag of {size_mb:.0f} MB written in {time.perf_counter() - t:.1f} s")
+        name = "bench.bag" if args.storage == "ros1" else "bench"
+        bag = write_recording(tmp / name, depth, storage=args.storage, intrinsics=(fx, fx, (w - 1) / 2, (h - 1) / 2))
+        size_mb = sum(f.stat().st_size for f in ([bag] if bag.is_file() else bag.iterdir())) / 1e6
+        kind = "ROS1 bag" if args.storage == "ros1" else "ROS2 bag (MCAP)"
+        print(f"{n} frames {w}x{h} 16UC1, {kind} of {size_mb:.0f} MB written in {time.perf_counter() - t:.1f} s")
 
         store = create_store(tmp / "fit.zarr")
         hw = (store.meta.height, store.meta.width)
         fitted = [fit_depth(u, hw).astype(np.float32) * np.float32(0.001) for u in unique]
         times: dict[str, list[float]] = {"read": [], "write": [], "ingest": []}
         for r in range(args.rounds):  # interleaved, so that a slow spell of the machine touches every stage
-            times["read"].append(_read_all(bag, ("/camera/depth/image_rect_raw",), n))  # (a)
+            times["read"].append(_read_all(bag, ("depth/image_rect_raw",), n))  # (a)
             times["write"].append(_write_all(tmp / f"write{r}.zarr", fitted, None, n))  # (b)
             store = create_store(tmp / f"ingest{r}.zarr")
             t = time.perf_counter()
