@@ -28,7 +28,7 @@
 # Fixes 1 (weights from valid pixels) and 2 (the paper's grids at 135x240) have no switch back.
 #
 # Usage: bash experiments/ablation.sh [OUT] (default experiments/out/ablation); BUDGET=100000
-# WORLDS=6 FRAMES=200 LR=5e-4 LRS=... SCHEDULE=constant WARMUP=0 COUNT=200 SUGGEST_BUDGET=$BUDGET SEED=0
+# WORLDS=6 FRAMES=200 LR=5e-4 LRS=... SCHEDULE=cosine WARMUP=100 COUNT=200 SUGGEST_BUDGET=$BUDGET SEED=0
 # NU_MIN=50
 # override.
 set -euo pipefail
@@ -37,7 +37,7 @@ OUT=${1:-experiments/out/ablation}
 PY=${PYTHON:-.venv/bin/python}
 STAGE=${STAGE:-all}
 BUDGET=${BUDGET:-100000}
-OPT=(--lr "${LR:-5e-4}" --lr-schedule "${SCHEDULE:-constant}" --warmup "${WARMUP:-0}" --curve 2)
+OPT=(--lr "${LR:-5e-4}" --lr-schedule "${SCHEDULE:-cosine}" --warmup "${WARMUP:-100}" --curve 2)
 T=("$PY" experiments/table1.py --worlds "${WORLDS:-6}" --frames "${FRAMES:-200}" --budget "$BUDGET" "${OPT[@]}")
 L=("$PY" experiments/label_budget.py --table1 "$OUT/mixed" "${OPT[@]}" --threads 1)
 want() { [ "$STAGE" = all ] || [ "$STAGE" = "$1" ]; }

@@ -23,8 +23,8 @@ Every stage is kept under `--out` and skipped when run again (an interrupted run
 
 Usage: python experiments/label_budget.py --table1 experiments/out/table1 --mode proposals
        [--out experiments/out/labels-proposals] [--count 200] [--seed 0] [--with-proposals]
-       [--budget 600000] [--curve 6] [--batch 32] [--lr 5e-4] [--lr-schedule constant|cosine]
-       [--warmup 0] [--labeled-share 0.333] [--label-seed 0] [--threads 0] [--compare CKPT ...]
+       [--budget 600000] [--curve 6] [--batch 32] [--lr 5e-4] [--lr-schedule cosine|constant]
+       [--warmup 100] [--labeled-share 0.333] [--label-seed 0] [--threads 0] [--compare CKPT ...]
        [--prepare-only]
 """
 
@@ -185,8 +185,8 @@ def main() -> None:
     ap.add_argument("--curve", type=int, default=6)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=5e-4)
-    ap.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
-    ap.add_argument("--warmup", type=int, default=0)
+    ap.add_argument("--lr-schedule", default="cosine", choices=["constant", "cosine"])
+    ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--train-seed", type=int, default=0, help="the seVAE's initial weights and batch order")
     ap.add_argument("--weights", default="batch", choices=["image", "batch"], help="seVAE nu per batch or per image")

@@ -39,7 +39,7 @@ renders are removed, and training sees the noisy renders only.
 Usage: python experiments/table1.py [--out experiments/out/table1] [--presets sparse,medium,dense]
        [--worlds 17] [--frames 200] [--budget 600000] [--curve 6] [--labeled-share 0.333]
        [--label-unit image|world] [--clean-share 0.5] [--weights batch|image] [--world-seed 1]
-       [--lr 5e-4] [--lr-schedule constant|cosine] [--warmup 0]
+       [--lr 5e-4] [--lr-schedule cosine|constant] [--warmup 100]
        [--models sevae,vae] [--parallel] [--seed 0] [--nu-min 15] [--fork-from DIR] [--compare CKPT ...]
 """
 
@@ -351,8 +351,8 @@ def main() -> None:
     ap.add_argument("--world-seed", type=int, default=1, help="seed of the simulated worlds (tune on another)")
     ap.add_argument("--clean-share", type=float, default=0.5, help="share of sim renders without sensor noise")
     ap.add_argument("--weights", default="batch", choices=["image", "batch"], help="seVAE nu per batch or per image")
-    ap.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
-    ap.add_argument("--warmup", type=int, default=0, help="optimiser steps of linear learning-rate warm-up")
+    ap.add_argument("--lr-schedule", default="cosine", choices=["constant", "cosine"])
+    ap.add_argument("--warmup", type=int, default=100, help="optimiser steps of linear learning-rate warm-up")
     ap.add_argument("--models", default="sevae,vae", help="which to train: sevae, vae or both")
     ap.add_argument("--name", default="", help="suffix of the run folders (sevae<name>, vae<name>)")
     ap.add_argument("--parallel", action="store_true", help="train the models at once, one process each")
