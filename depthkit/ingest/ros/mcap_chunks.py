@@ -3,7 +3,7 @@
 The MCAP libraries read a chunk and raise on the first one that does not decompress or
 fails its CRC, which ends the whole recording there. A depth recording's chunks are
 independent stretches of it: here each chunk the summary indexes is read and checked on its
-own (`depthkit.ingest.ros.recover.mcap_chunk_records`); one that does not check out is left
+own (`depthkit.ingest.ros.mcap_records.chunk_records`); one that does not check out is left
 out and noted as a `DamagedChunk`, with the log times of the messages it held taken from its
 message index records (which sit after it in the file and are read only then), and the rest
 of the recording is read. Both profiles go through here: ROS1 (``ros1msg``) and ROS2 (CDR).
@@ -21,16 +21,10 @@ from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from depthkit.ingest.ros.recover import mcap_chunk_records
+from depthkit.ingest.ros import mcap_records as mc
 from depthkit.ingest.ros.stream import DamagedChunk, short_reason
 
 __all__ = ["McapChunks"]
-
-_RECORD = struct.Struct("<BQ")  # opcode, content length
-_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_INDEX_HEAD = struct.Struct("<HI")  # a message index record: channel id, byte length of its entries
-_INDEX_ENTRY = struct.Struct("<QQ")  # log time, offset into the chunk
-_OP_CHUNK, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x06, 0x05, 0x07
 
 Message = tuple[str, int, bytes | memoryview]  # topic, log time (ns), data
 
@@ -71,15 +65,12 @@ class McapChunks:
         try:
             content = self._chunk_content(chunk)
             out: list[tuple[int, Message]] = []
-            for op, body in mcap_chunk_records(content, True):
-                if op != _OP_MESSAGE:
+            for op, body in mc.chunk_records(content, True):
+                if op != mc.OP_MESSAGE:
                     continue
-                if len(body) < _MESSAGE.size:
-                    raise ValueError("a message record shorter than its fields")
-                channel, _, log_ns, _ = _MESSAGE.unpack_from(body)
+                channel, log_ns, data = mc.message_fields(body)
                 if channel in wanted:
-                    data = body[_MESSAGE.size :] if size is None else body[_MESSAGE.size : _MESSAGE.size + size]
-                    out.append((log_ns, (self.topic_of[channel], log_ns, data)))
+                    out.append((log_ns, (self.topic_of[channel], log_ns, data if size is None else data[:size])))
             return out
         except Exception as exc:  # struct, zstd, lz4 and our own ValueErrors on damaged bytes
             self._note(chunk, short_reason(exc))
@@ -88,11 +79,11 @@ class McapChunks:
     def _chunk_content(self, chunk: Any) -> bytes:
         """The chunk record the index points at, its length checked against the file first."""
         at, length = chunk.chunk_start_offset, chunk.chunk_length
-        if at < 0 or length < _RECORD.size or at + length > self.size:
+        if at < 0 or length < mc.RECORD.size or at + length > self.size:
             raise ValueError(f"the index points past the file's end ({at}+{length} > {self.size} bytes)")
         self.file.seek(at)
-        op, content_length = _RECORD.unpack(self.file.read(_RECORD.size))
-        if op != _OP_CHUNK or content_length != length - _RECORD.size:
+        op, content_length = mc.RECORD.unpack(self.file.read(mc.RECORD.size))
+        if op != mc.OP_CHUNK or content_length != length - mc.RECORD.size:
             raise ValueError("the index points at no chunk record")
         return self.file.read(content_length)
 
@@ -108,16 +99,14 @@ class McapChunks:
     def _index_times(self, at: int) -> list[int]:
         """The log times a message index record lists; none where it cannot be read either."""
         try:
-            if at + _RECORD.size + _INDEX_HEAD.size > self.size:
+            if at < 0 or at + mc.RECORD.size > self.size:
                 return []
             self.file.seek(at)
-            op, length = _RECORD.unpack(self.file.read(_RECORD.size))
-            _, entries = _INDEX_HEAD.unpack(self.file.read(_INDEX_HEAD.size))
-            if op != _OP_MESSAGE_INDEX or entries > length - _INDEX_HEAD.size or at + length > self.size:
+            op, length = mc.RECORD.unpack(self.file.read(mc.RECORD.size))
+            if op != mc.OP_MESSAGE_INDEX or length > self.size - at - mc.RECORD.size:
                 return []
-            raw = self.file.read(entries - entries % _INDEX_ENTRY.size)
-            return sorted(t for t, _ in _INDEX_ENTRY.iter_unpack(raw))
-        except (OSError, struct.error):
+            return mc.message_index_times(self.file.read(length))[1]
+        except (OSError, ValueError, struct.error):
             return []
 
 

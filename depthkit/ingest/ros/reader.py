@@ -39,6 +39,7 @@ from rosbags.rosbag1.reader import decompressors as ros1_decompressors
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from depthkit.ingest.errors import IngestError
+from depthkit.ingest.ros import mcap_records as mc
 from depthkit.ingest.ros.mcap_chunks import McapChunks, open_chunks
 from depthkit.ingest.ros.stream import (
     HEAD_BYTES,
@@ -61,7 +62,6 @@ __all__ = [
 ]
 
 _STORAGE_SUFFIXES = (".db3", ".mcap")
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def _normalize_type(name: str) -> str:
@@ -377,7 +377,7 @@ def open_recording(path: str | Path, *, recover: bool = False) -> Recording:
     return McapRecovered(p, parts)
 
 
-_RECORDING_MAGIC = {".bag": (b"#ROSBAG V",), ".mcap": (_MCAP_MAGIC,), ".db3": (b"SQLite format 3\0",)}
+_RECORDING_MAGIC = {".bag": (b"#ROSBAG V",), ".mcap": (mc.MAGIC,), ".db3": (b"SQLite format 3\0",)}
 _OTHER_FORMATS = (
     (b"\x89PNG\r\n\x1a\n", "a PNG signature"),
     (b"\xff\xd8\xff", "a JPEG signature"),
@@ -389,7 +389,7 @@ _OTHER_FORMATS = (
     (b"\x04\x22\x4d\x18", "an lz4 signature"),
     (b"%PDF", "a PDF signature"),
     (b"SQLite format 3\0", "an SQLite signature (a ROS2 .db3?)"),
-    (_MCAP_MAGIC, "an MCAP signature (a .mcap?)"),
+    (mc.MAGIC, "an MCAP signature (a .mcap?)"),
     (b"#ROSBAG V", "a ROS1 bag signature (a .bag?)"),
 )
 

@@ -27,7 +27,6 @@ import bz2
 import contextlib
 import io
 import struct
-import zlib
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +37,7 @@ from rosbags.typesys.msg import normalize_msgtype
 from rosbags.typesys.store import Typestore
 
 from depthkit.ingest.errors import IngestError
+from depthkit.ingest.ros import mcap_records as mc
 from depthkit.ingest.ros.stream import DamagedChunk, Recording, Serialization, TopicInfo, tolerant_deserialize
 
 __all__ = ["McapRecovered", "Ros1Recovered"]
@@ -48,14 +48,6 @@ _MAX_HEADER = 64 << 20
 _MAX_CHUNK = 1 << 32
 _OP_MSG, _OP_INDEX, _OP_CHUNK, _OP_CONN = 2, 4, 5, 7
 _INDEX_ENTRY = struct.Struct("<IIxxxx")  # sec, nsec (the offset into the chunk left out)
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_MCAP_RECORD = struct.Struct("<BQ")  # opcode, content length
-_MCAP_CHUNK = struct.Struct("<QQQII")  # start time, end time, uncompressed size, CRC, compression length
-_MCAP_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_MC_FOOTER, _MC_SCHEMA, _MC_CHANNEL, _MC_MESSAGE, _MC_CHUNK, _MC_INDEX = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
-_MC_KEPT = (_MC_SCHEMA, _MC_CHANNEL, _MC_MESSAGE)
-_MCAP_INDEX = struct.Struct("<HI")  # a message index record: channel id, byte length of its entries
-_MCAP_INDEX_ENTRY = struct.Struct("<QQ")  # log time, offset into the chunk
 
 
 def _fields(header: bytes) -> dict[str, bytes] | None:
@@ -109,82 +101,28 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     raise IngestError(f"chunk compression {compression!r} is not bag format 2.0 (none, bz2, lz4)")
 
 
-def _mcap_decompress(compression: str, data: bytes, size: int) -> bytes:
-    """As much of an MCAP chunk's records as `data` (possibly cut short) holds, at most `size` bytes."""
-    if compression == "":
-        return data[:size]
-    if compression == "lz4":
-        return _decompress("lz4", data, size)
-    if compression != "zstd":
-        raise ValueError(f"chunk compression {compression!r} is not one MCAP defines")
-    import zstandard
-
-    out = bytearray()
-    reader = zstandard.ZstdDecompressor().stream_reader(data)
-    with contextlib.suppress(zstandard.ZstdError):  # a damaged tail: keep what came before it
-        while len(out) < size:
-            block = reader.read(min(1 << 20, size - len(out)))
-            if not block:
-                break
-            out += block
-    return bytes(out)
-
-
 def _mcap_top(f: BinaryIO, size: int) -> Iterator[tuple[int, bytes, bool]]:
     """(opcode, content, complete) of the schema, channel, message, chunk and message index
     records up to the footer or the cut; the last one is a cut chunk where the cut falls in a chunk."""
-    if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+    if f.read(len(mc.MAGIC)) != mc.MAGIC:
         return
-    pos = len(_MCAP_MAGIC)
-    while pos + _MCAP_RECORD.size <= size:
+    pos = len(mc.MAGIC)
+    while pos + mc.RECORD.size <= size:
         f.seek(pos)
-        op, length = _MCAP_RECORD.unpack(f.read(_MCAP_RECORD.size))
-        start = pos + _MCAP_RECORD.size
+        op, length = mc.RECORD.unpack(f.read(mc.RECORD.size))
+        start = pos + mc.RECORD.size
         left = size - start
-        if op == _MC_FOOTER:
+        if op == mc.OP_FOOTER:
             return
         if length > left:
-            if op == _MC_CHUNK:
-                yield op, f.read(min(left, _MAX_CHUNK)), False
+            if op == mc.OP_CHUNK:
+                yield op, f.read(min(left, mc.MAX_CHUNK)), False
             return
-        if op in (*_MC_KEPT, _MC_CHUNK, _MC_INDEX):
-            if length > _MAX_CHUNK:
+        if op in (mc.OP_SCHEMA, mc.OP_CHANNEL, mc.OP_MESSAGE, mc.OP_CHUNK, mc.OP_MESSAGE_INDEX):
+            if length > mc.MAX_CHUNK:
                 return
             yield op, f.read(length), True
         pos = start + length
-
-
-def mcap_chunk_records(content: bytes, whole: bool) -> Iterator[tuple[int, memoryview]]:
-    """(opcode, content) of the complete schema, channel and message records of a chunk record,
-    or of the present head of a cut one. ValueError, saying what, where a complete chunk does not
-    check out (the indexed reader, `depthkit.ingest.ros.mcap_chunks`, reads through here too)."""
-    if len(content) < _MCAP_CHUNK.size:
-        raise ValueError("cut in the chunk header")
-    _, _, size, crc, clen = _MCAP_CHUNK.unpack_from(content)
-    at = _MCAP_CHUNK.size + clen
-    if clen > len(content) - _MCAP_CHUNK.size - 8 or size > _MAX_CHUNK:
-        raise ValueError("cut in the chunk header, or a size beyond any chunk")
-    compression = content[_MCAP_CHUNK.size : at].decode()
-    (rlen,) = struct.unpack_from("<Q", content, at)
-    present = content[at + 8 : at + 8 + min(rlen, len(content) - at - 8)]
-    buf = _mcap_decompress(compression, present, size)
-    if whole and len(present) != rlen:
-        raise ValueError("its records run past the chunk's end")
-    if whole and len(buf) != size:
-        raise ValueError(f"does not decompress ({len(buf)} of {size} bytes)")
-    if whole and crc and zlib.crc32(buf) != crc:
-        raise ValueError("fails its CRC check")
-    view, pos, n = memoryview(buf), 0, len(buf)
-    while pos + _MCAP_RECORD.size <= n:
-        op, length = _MCAP_RECORD.unpack_from(buf, pos)
-        start = pos + _MCAP_RECORD.size
-        if length > n - start:
-            break
-        if op in _MC_KEPT:
-            yield op, view[start : start + length]
-        pos = start + length
-    if whole and pos != n:
-        raise ValueError("records do not parse")
 
 
 @dataclass(frozen=True)
@@ -402,22 +340,21 @@ class McapRecovered(_Base):
             with open(part, "rb") as f:
                 try:
                     for op, content, whole in _mcap_top(f, part.stat().st_size):
-                        if op == _MC_INDEX:
+                        if op == mc.OP_MESSAGE_INDEX:
                             self._lost(k, content)
                             continue
                         self._after_bad = False
-                        if op != _MC_CHUNK:
+                        if op != mc.OP_CHUNK:
                             found = self._record(k, op, memoryview(content), wanted)
                             if found is not None:
                                 yield found
                             continue
                         try:
-                            records = list(mcap_chunk_records(content, whole))
+                            records = list(mc.chunk_records(content, whole))
                         except ValueError as exc:
                             if not whole:
                                 raise
-                            start, end = struct.unpack_from("<QQ", content)
-                            self._bad.append((start, end, str(exc), {}))
+                            self._bad.append((*mc.chunk_span(content), str(exc), {}))
                             self._after_bad = True
                             continue
                         for inner, body in records:
@@ -429,11 +366,9 @@ class McapRecovered(_Base):
 
     def _lost(self, k: int, content: bytes) -> None:
         """A message index record right after a damaged chunk: the log times of what it held."""
-        if not self._after_bad or len(content) < _MCAP_INDEX.size:
+        if not self._after_bad:
             return
-        channel_id, length = _MCAP_INDEX.unpack_from(content)
-        entries = content[_MCAP_INDEX.size : _MCAP_INDEX.size + length]
-        times = [t for t, _ in _MCAP_INDEX_ENTRY.iter_unpack(entries[: len(entries) - len(entries) % 16])]
+        channel_id, times = mc.message_index_times(content)
         topic = self._channels.get((k, channel_id), (f"channel {channel_id}", ""))[0]
         self._bad[-1][3].setdefault(topic, []).extend(times)
 
@@ -445,24 +380,22 @@ class McapRecovered(_Base):
 
     def _record(
         self, k: int, op: int, body: memoryview, wanted: set[str]
-    ) -> tuple[int, str, int, int, memoryview] | None:
+    ) -> tuple[int, str, int, int, bytes | memoryview] | None:
         """Note a schema or channel record of part `k`; a message record's fields if it is wanted."""
         from mcap.data_stream import ReadDataStream
         from mcap.records import Channel, Schema
 
-        if op == _MC_MESSAGE:
-            if len(body) < _MCAP_MESSAGE.size:
-                raise ValueError("message record shorter than its fields")
-            channel_id, _, log_time, _ = _MCAP_MESSAGE.unpack_from(body)
+        if op == mc.OP_MESSAGE:
+            channel_id, log_time, data = mc.message_fields(body)
             topic = self._channels.get((k, channel_id), ("", ""))[0]
             if wanted and topic not in wanted:
                 return None
-            return k, topic, channel_id, log_time, body[_MCAP_MESSAGE.size :]
+            return k, topic, channel_id, log_time, data
         stream = ReadDataStream(io.BytesIO(body))
-        if op == _MC_SCHEMA:
+        if op == mc.OP_SCHEMA:
             schema = Schema.read(stream)
             self._schemas[(k, schema.id)] = (schema.name, schema.encoding, bytes(schema.data))
-        elif op == _MC_CHANNEL:
+        elif op == mc.OP_CHANNEL:
             channel = Channel.read(stream)
             known = self._schemas.get((k, channel.schema_id))
             self._channels[(k, channel.id)] = (channel.topic, normalize_msgtype(known[0]) if known else "")
