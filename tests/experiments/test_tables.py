@@ -211,7 +211,7 @@ def test_table2_flies_the_table_again_with_a_noisy_flight_camera(tmp_path: Path)
     assert spec is not None and spec.loader is not None
     table2 = sys.modules.setdefault("table2", importlib.util.module_from_spec(spec))
     spec.loader.exec_module(table2)
-    args = argparse.Namespace(runs=1, distance=1.0, speed=1.5, seed=1, workers=1, tune_seed=0)
+    args = argparse.Namespace(runs=1, distance=1.0, speed=1.5, seed=1, workers=1, tune_seed=0, name="")
     oracle = Method("oracle", "oracle")
     noisy = table2.fly(args, [oracle], {"oracle": (0.5, 0)}, tmp_path, sensor_noise=True)
     assert "| oracle |" in noisy and "noisy flight camera" in noisy
